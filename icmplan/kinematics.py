@@ -1,0 +1,448 @@
+"""Exact kinematics: twist <-> spherical ICM <-> wheel ICM <-> wheel setpoints (paper eqs. 1–25).
+
+Every function here is pure. The forward path (twist, ICM, wheel setpoints) accepts numpy arrays,
+vectorised over leading dimensions, *and* CasADi symbols (``SX``/``MX``/``DM`` column vectors of
+length 3 for a twist or ICM, length W for per-wheel values), so the optimiser is built from the
+same formulas that the simulator and the plots use.
+
+Conventions (SPEC §2): twist ``t = (vx, vy, omega)`` in the robot frame, m/s and rad/s; scaled
+twist ``t* = (vx, vy, omega·d_max)``; spherical ICM ``(rho, phi, theta)``; steering angle ``s`` =
+direction of rolling, counter-clockwise from +x; wheel speed ``v`` = signed speed along
+``(cos s, sin s)`` of the platform point at the wheel's contact point, m/s.
+
+Notes on the paper
+------------------
+* Eq. 5 prints ``v_abs = (vx² + vy²)^(-1/2)``; the exponent is +1/2 (a speed, as eq. 7 uses it).
+* Eq. 23 compares steering angles without wrapping them; we choose, among ``s0 + k·pi``, the
+  candidate nearest the measured angle. That is eq. 23 for |Δ| ≤ pi and also keeps the setpoint
+  continuous (unwrapped) across any number of turns.
+* Eqs. 18–20 and 22 use ``rho ≥ 0`` and ``|·|``; with an off-centred wheel the speed of the two
+  branches differs (``±|v_axis| + omega·d``), which ``k2·sqrt(...)`` in eq. 22 does not show.
+  We compute the speed at the chosen branch's contact point (SPEC §2).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from icmplan.platform import Platform
+
+__all__ = [
+    "axis_velocities",
+    "clamp_command",
+    "drive_command",
+    "estimate_twist",
+    "icm_to_twist",
+    "integrate_poses",
+    "planar_icm",
+    "polar_icm",
+    "scaled_twist",
+    "setpoint_jacobian",
+    "steering_directions",
+    "twist_to_icm",
+    "unscaled_twist",
+    "wheel_icm",
+    "wheel_rates",
+    "wheel_setpoints",
+]
+
+#: Below this axis speed, m/s, a wheel's steering angle is undefined (the ICM sits on its
+#: steering axis, or the platform stands still) and the measured angle is kept.
+SINGULAR_SPEED = 1e-9
+
+_CASADI = (ca.SX, ca.MX, ca.DM)
+
+
+def _is_casadi(x: Any) -> bool:
+    return isinstance(x, _CASADI)
+
+
+class _Np:
+    sin, cos, sqrt, arctan2, arctan, floor, abs = (
+        np.sin,
+        np.cos,
+        np.sqrt,
+        np.arctan2,
+        np.arctan,
+        np.floor,
+        np.abs,
+    )
+
+    @staticmethod
+    def where(c: Any, a: Any, b: Any) -> Any:
+        return np.where(c, a, b)
+
+
+class _Ca:
+    sin, cos, sqrt, arctan2, arctan, floor, abs = (
+        ca.sin,
+        ca.cos,
+        ca.sqrt,
+        ca.atan2,
+        ca.atan,
+        ca.floor,
+        ca.fabs,
+    )
+
+    @staticmethod
+    def where(c: Any, a: Any, b: Any) -> Any:
+        return ca.if_else(c, a, b)
+
+
+def _split3(v: Any) -> tuple[Any, Any, Any, Any]:
+    """Components of a 3-vector: numpy (..., 3) or a CasADi column of length 3."""
+    if _is_casadi(v):
+        if v.numel() != 3:
+            raise ValueError(f"expected a CasADi 3-vector, got shape {v.shape}")
+        return v[0], v[1], v[2], _Ca
+    a = np.asarray(v, dtype=float)
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"expected an array of shape (..., 3), got {a.shape}")
+    return a[..., 0], a[..., 1], a[..., 2], _Np
+
+
+def _stack3(a: Any, b: Any, c: Any, ops: Any) -> Any:
+    if ops is _Ca:
+        return ca.vertcat(a, b, c)
+    return np.stack(np.broadcast_arrays(a, b, c), axis=-1)
+
+
+# --------------------------------------------------------------------------- twist <-> ICM
+def scaled_twist(twist: Any, d_max: float) -> Any:
+    """``t* = (vx, vy, omega·d_max)`` (paper §III)."""
+    vx, vy, w, ops = _split3(twist)
+    return _stack3(vx, vy, w * d_max, ops)
+
+
+def unscaled_twist(tstar: Any, d_max: float) -> Any:
+    """Inverse of :func:`scaled_twist`."""
+    vx, vy, wd, ops = _split3(tstar)
+    return _stack3(vx, vy, wd / d_max, ops)
+
+
+def twist_to_icm(twist: Any, d_max: float) -> Any:
+    """Spherical ICM ``(rho, phi, theta)`` of a twist, paper eqs. 7–9.
+
+    Parameters
+    ----------
+    twist : array_like, shape (..., 3), or CasADi 3-vector
+        ``(vx, vy, omega)``, m/s and rad/s, robot frame.
+    d_max : float
+        Rotation scale, m.
+
+    Returns
+    -------
+    icm : shape (..., 3)
+        ``rho`` ≥ 0 in m/s (eq. 7); ``phi`` in (−pi, pi] (eq. 8); ``theta`` in [−pi/2, pi/2]
+        (eq. 9). At pure rotation phi is undefined and returned as 0 (``atan2(0, 0)``); at
+        standstill phi and theta are both returned as 0. Neither changes the twist.
+    """
+    vx, vy, w, ops = _split3(twist)
+    wd = w * d_max
+    vt = ops.sqrt(vx * vx + vy * vy)
+    rho = ops.sqrt(vx * vx + vy * vy + wd * wd)
+    phi = ops.arctan2(vy, vx)
+    # atan2(wd, vt) with vt ≥ 0 is eq. 9's arctan, and stays defined at vt = 0 (theta = ±pi/2).
+    theta = ops.arctan2(wd, vt)
+    return _stack3(rho, phi, theta, ops)
+
+
+def icm_to_twist(icm: Any, d_max: float) -> Any:
+    """Twist of a spherical ICM, paper eqs. 10–12. Any sign of rho is accepted (−rho = −t)."""
+    rho, phi, theta, ops = _split3(icm)
+    ct = ops.cos(theta)
+    return _stack3(
+        rho * ct * ops.cos(phi), rho * ct * ops.sin(phi), rho * ops.sin(theta) / d_max, ops
+    )
+
+
+def planar_icm(twist: Any) -> np.ndarray:
+    """Planar ICM ``(x, y)`` in the robot frame, paper eq. 2: ``(−vy/omega, vx/omega)``.
+
+    Returns ±inf (or nan at standstill) where omega = 0: the singularity the paper removes.
+    """
+    vx, vy, w, _ = _split3(np.asarray(twist, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.stack([-vy / w, vx / w], axis=-1)
+
+
+def polar_icm(twist: Any) -> np.ndarray:
+    """Signed polar ICM ``(r, phi)``, paper eq. 4: ``r = |v|/omega``, ``phi = atan2(vx, −vy)``."""
+    vx, vy, w, _ = _split3(np.asarray(twist, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.hypot(vx, vy) / w
+    return np.stack([r, np.arctan2(vx, -vy)], axis=-1)
+
+
+def clamp_command(platform: Platform, twist: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Scale a command down as a whole until the platform's command limits hold (SPEC §4).
+
+    rho shrinks, phi and theta stay, so the ICM stays where the user asked.
+
+    Returns
+    -------
+    twist : ndarray, shape (..., 3)
+    scaled : ndarray of bool, shape (...)
+        True where the command was scaled.
+    """
+    t = np.asarray(twist, dtype=float)
+    lim = platform.limits
+    factor = np.ones(t.shape[:-1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if lim.max_translation is not None:
+            factor = np.minimum(factor, lim.max_translation / np.hypot(t[..., 0], t[..., 1]))
+        if lim.max_rotation is not None:
+            factor = np.minimum(factor, lim.max_rotation / np.abs(t[..., 2]))
+    scaled = factor < 1.0
+    return t * np.where(scaled, factor, 1.0)[..., None], scaled
+
+
+# --------------------------------------------------------------------------- wheels
+def _wheel_geometry(platform: Platform) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    xy = platform.axes
+    return xy[:, 0], xy[:, 1], platform.offsets
+
+
+def axis_velocities(platform: Platform, twist: Any) -> tuple[Any, Any]:
+    """Velocity of each steering axis, paper eqs. 15–16 at the axis position.
+
+    Returns ``(ax, ay)``, each shape (..., W) (numpy) or a CasADi W-vector, m/s, robot frame.
+    """
+    vx, vy, w, ops = _split3(twist)
+    x, y, _ = _wheel_geometry(platform)
+    if ops is _Ca:
+        ax = ca.vertcat(*[vx - float(yi) * w for yi in y])
+        ay = ca.vertcat(*[vy + float(xi) * w for xi in x])
+        return ax, ay
+    return vx[..., None] - y * w[..., None], vy[..., None] + x * w[..., None]
+
+
+def steering_directions(platform: Platform, icm: Any) -> tuple[Any, Any]:
+    """Unbranched steering direction ``s0 = atan2(ay, ax)`` and axis speed ``|v_axis|``.
+
+    The contact point, the steering axis and the ICM lie on one line, so the axis velocity
+    gives the rolling direction of an off-centred wheel too (paper §IV-B, eq. 19 at the axis).
+    """
+    twist = icm_to_twist(icm, platform.d_max)
+    ax, ay = axis_velocities(platform, twist)
+    ops = _Ca if _is_casadi(ax) else _Np
+    return ops.arctan2(ay, ax), ops.sqrt(ax * ax + ay * ay)
+
+
+def wheel_setpoints(platform: Platform, icm: Any, measured_steer: Any) -> tuple[Any, Any]:
+    """Steering angles and wheel speeds for a spherical ICM, paper eqs. 13–23.
+
+    Parameters
+    ----------
+    platform : Platform
+    icm : array_like, shape (..., 3), or CasADi 3-vector
+        ``(rho, phi, theta)``; rho may be negative (the twist reversed).
+    measured_steer : array_like, shape (..., W), or CasADi W-vector
+        Current steering angles, rad, continuous (not wrapped).
+
+    Returns
+    -------
+    steer : shape (..., W), rad
+        Of the two branches ``s0`` and ``s0 + pi`` (eq. 23) and their 2·pi repeats, the angle
+        nearest ``measured_steer``: continuous across wrap-around. Where a wheel's axis does not
+        move (standstill, or the ICM on that steering axis) its angle is undefined and the
+        measured angle is kept.
+    speed : shape (..., W), m/s
+        Speed of the platform point at the chosen branch's contact point along the rolling
+        direction: ``v_axis·(cos s, sin s) + omega·d`` (eqs. 13–16, 22). An ICM on a steering
+        axis gives that wheel ``omega·d``.
+    """
+    twist = icm_to_twist(icm, platform.d_max)
+    ax, ay = axis_velocities(platform, twist)
+    _, _, d = _wheel_geometry(platform)
+    if _is_casadi(ax):
+        ops: Any = _Ca
+        w = twist[2]
+        meas = measured_steer
+        if not _is_casadi(meas):
+            meas = ca.DM(np.broadcast_to(np.asarray(meas, dtype=float), (platform.n_wheels,)))
+        wd = ca.vertcat(*[w * float(di) for di in d])
+    else:
+        ops = _Np
+        meas = np.asarray(measured_steer, dtype=float)
+        wd = twist[..., 2:3] * d
+    s0 = ops.arctan2(ay, ax)
+    k = ops.floor((meas - s0) / np.pi + 0.5)
+    moving = ops.sqrt(ax * ax + ay * ay) > SINGULAR_SPEED
+    steer = ops.where(moving, s0 + np.pi * k, meas + 0.0 * s0)
+    speed = ax * ops.cos(steer) + ay * ops.sin(steer) + wd
+    return steer, speed
+
+
+def wheel_icm(platform: Platform, icm: Any, steer: Any) -> np.ndarray:
+    """Spherical ICM relative to each contact point, paper eqs. 13–14 and 18–20.
+
+    Parameters
+    ----------
+    icm : array_like, shape (..., 3)
+    steer : array_like, shape (..., W)
+
+    Returns
+    -------
+    ndarray, shape (..., W, 3)
+        ``(rho_w, phi_w, theta_w)``; eq. 18 with the paper's ``rho ≥ 0``.
+    """
+    icm = np.asarray(icm, dtype=float)
+    steer = np.asarray(steer, dtype=float)
+    x, y, d = _wheel_geometry(platform)
+    xw = x + d * np.sin(steer)  # eq. 13
+    yw = y - d * np.cos(steer)  # eq. 14
+    rho, phi, theta = (icm[..., i : i + 1] for i in range(3))
+    a = np.cos(theta) * np.cos(phi) - yw / platform.d_max * np.sin(theta)
+    b = np.cos(theta) * np.sin(phi) + xw / platform.d_max * np.sin(theta)
+    c = np.sin(theta) * np.ones_like(a)
+    return np.stack(
+        [
+            rho * np.sqrt(a * a + b * b + c * c),  # eq. 18
+            np.arctan2(b, a),  # eq. 19
+            np.arctan2(c, np.hypot(a, b)),  # eq. 20
+        ],
+        axis=-1,
+    )
+
+
+def drive_command(platform: Platform, speed: Any, steer_rate: Any) -> Any:
+    """Drive-motor command, wheel rad/s: ``v/R + (d/R − kappa)·steer_rate`` (paper's v_comp).
+
+    The wheel centre swings with the steering rate (``d·ṡ`` along the rolling direction) and the
+    gear couples ``kappa`` wheel rad per steering rad; the public Care-O-bot configuration
+    writes this as ``dFactorVel = d/R − kappa`` (SPEC §2).
+    """
+    r = platform.radii
+    f = platform.comp_factors
+    if _is_casadi(speed) or _is_casadi(steer_rate):
+        return ca.vertcat(
+            *[speed[i] / float(r[i]) + float(f[i]) * steer_rate[i] for i in range(len(r))]
+        )
+    return np.asarray(speed) / r + f * np.asarray(steer_rate)
+
+
+# --------------------------------------------------------------------------- derivatives (eq. 25)
+@lru_cache(maxsize=32)
+def setpoint_jacobian(platform: Platform) -> ca.Function:
+    """CasADi function ``(icm[3], steer[W]) -> (ds_dicm[W×3], dv_dicm[W×3])``, paper eq. 25.
+
+    ``ds_dicm`` is the Jacobian of ``atan2(ay, ax)``, the same for both branches; ``dv_dicm`` is
+    that of the speed at the given (fixed) branch ``steer``. The term ``∂v/∂s · ṡ`` vanishes
+    because ``∂v/∂s = v_axis·(−sin s, cos s) = 0`` on the constraint. Built by automatic
+    differentiation of :func:`wheel_setpoints`'s formulas.
+    """
+    icm = ca.SX.sym("icm", 3)
+    steer = ca.SX.sym("steer", platform.n_wheels)
+    twist = icm_to_twist(icm, platform.d_max)
+    ax, ay = axis_velocities(platform, twist)
+    s0 = ca.atan2(ay, ax)
+    d = platform.offsets
+    speed = ax * ca.cos(steer) + ay * ca.sin(steer) + twist[2] * ca.DM(d)
+    return ca.Function(
+        "setpoint_jacobian",
+        [icm, steer],
+        [ca.jacobian(s0, icm), ca.jacobian(speed, icm)],
+        ["icm", "steer"],
+        ["ds_dicm", "dv_dicm"],
+    )
+
+
+def wheel_rates(
+    platform: Platform, icm: Any, icm_rate: Any, steer: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """Steering rates and drive accelerations from the ICM and its rate, paper eq. 25.
+
+    Parameters
+    ----------
+    icm, icm_rate : array_like, shape (3,)
+    steer : array_like, shape (W,)
+        The branch in use (from :func:`wheel_setpoints`).
+
+    Returns
+    -------
+    steer_rate : ndarray, shape (W,), rad/s
+    speed_rate : ndarray, shape (W,), m/s²
+    """
+    ds, dv = setpoint_jacobian(platform)(icm, steer)
+    q = np.asarray(icm_rate, dtype=float).reshape(3)
+    return np.asarray(ds).dot(q), np.asarray(dv).dot(q)
+
+
+# --------------------------------------------------------------------------- inverse
+def estimate_twist(platform: Platform, steer: Any, speed: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares twist from measured steering angles and wheel speeds (paper §IV, f⁻¹*).
+
+    Each wheel gives two equations in the twist: the platform velocity at its contact point
+    (eqs. 13–16) projected on the rolling direction equals its speed, and projected on the
+    wheel's axle equals zero (no side slip).
+
+    Parameters
+    ----------
+    steer, speed : array_like, shape (..., W)
+        rad and m/s at the contact point.
+
+    Returns
+    -------
+    twist : ndarray, shape (..., 3)
+        ``(vx, vy, omega)``.
+    residual : ndarray, shape (...)
+        RMS over wheels of the mismatch between each wheel's velocity and the fitted rigid
+        motion, m/s: the measure of wheel disagreement (slip). Zero when all wheels agree on one
+        ICM.
+    """
+    s = np.asarray(steer, dtype=float)
+    v = np.asarray(speed, dtype=float)
+    s, v = np.broadcast_arrays(s, v)
+    x, y, d = _wheel_geometry(platform)
+    cs, sn = np.cos(s), np.sin(s)
+    cx = x + d * sn
+    cy = y - d * cs
+    zeros = np.zeros_like(s)
+    rows_e = np.stack([cs, sn, cx * sn - cy * cs], axis=-1)
+    rows_n = np.stack([-sn, cs, cx * cs + cy * sn], axis=-1)
+    a = np.concatenate([rows_e, rows_n], axis=-2)  # (..., 2W, 3)
+    b = np.concatenate([v, zeros], axis=-1)  # (..., 2W)
+    ata = np.einsum("...ki,...kj->...ij", a, a)
+    atb = np.einsum("...ki,...k->...i", a, b)
+    twist = np.linalg.solve(ata, atb[..., None])[..., 0]
+    r = np.einsum("...ki,...i->...k", a, twist) - b
+    residual = np.sqrt(np.sum(r * r, axis=-1) / s.shape[-1])
+    return twist, residual
+
+
+def integrate_poses(twist: Any, dt: float, pose0: Any = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """World poses from a sequence of robot-frame twists, each held for ``dt`` (exact on SE(2)).
+
+    Parameters
+    ----------
+    twist : array_like, shape (n, 3)
+    dt : float, s
+    pose0 : (x, y, heading) before the first step
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        Pose at the end of each step, world frame (x, y in m, heading in rad, unwrapped).
+    """
+    t = np.asarray(twist, dtype=float).reshape(-1, 3)
+    p0 = np.asarray(pose0, dtype=float)
+    vx, vy, w = t[:, 0], t[:, 1], t[:, 2]
+    a = w * dt
+    small = np.abs(a) < 1e-9
+    safe = np.where(small, 1.0, a)
+    # Body-frame displacement of a constant twist held for dt: the SE(2) exponential.
+    sa = np.where(small, 1.0 - a * a / 6.0, np.sin(safe) / safe)
+    ca_ = np.where(small, a / 2.0, (1.0 - np.cos(safe)) / safe)
+    dxb = (vx * sa - vy * ca_) * dt
+    dyb = (vx * ca_ + vy * sa) * dt
+    heading_end = p0[2] + np.cumsum(a)
+    heading_start = heading_end - a
+    ch, sh = np.cos(heading_start), np.sin(heading_start)
+    x = p0[0] + np.cumsum(ch * dxb - sh * dyb)
+    y = p0[1] + np.cumsum(sh * dxb + ch * dyb)
+    return np.stack([x, y, heading_end], axis=-1)

@@ -1,0 +1,392 @@
+"""Platform model: wheel modules, actuator limits, presets and the TOML platform file (SPEC §§2–4).
+
+Robot frame as in REP-103 (x forward, y left, z up), SI units, angles counter-clockwise.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from icmplan.errors import InputError
+
+__all__ = ["Limits", "Platform", "Wheel", "load_platform"]
+
+
+def _positive(where: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{where}: '{name}' must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise InputError(f"{where}: '{name}' must be positive and finite, got {value!r}")
+    return v
+
+
+def _finite(where: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{where}: '{name}' must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{where}: '{name}' must be finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class Wheel:
+    """One steerable standard wheel module.
+
+    Attributes
+    ----------
+    name : str
+        Label used in plots and tables (``"fl"``).
+    x, y : float
+        Steering-axis position, m, robot frame.
+    radius : float
+        Wheel radius R, m.
+    offset : float
+        Lateral offset d between steering axis and contact point, m (paper eqs. 13–14: contact
+        point = axis + d·(sin s, −cos s) at steering angle s). 0 for a centred wheel.
+    coupling : float
+        Steer–drive gear coupling kappa, wheel rad per steering rad (Care-O-bot 3: 0.5).
+    """
+
+    name: str
+    x: float
+    y: float
+    radius: float
+    offset: float = 0.0
+    coupling: float = 0.0
+
+    def __post_init__(self) -> None:
+        where = f"wheel '{self.name}'"
+        object.__setattr__(self, "x", _finite(where, "x", self.x))
+        object.__setattr__(self, "y", _finite(where, "y", self.y))
+        object.__setattr__(self, "radius", _positive(where, "radius", self.radius))
+        object.__setattr__(self, "offset", _finite(where, "offset", self.offset))
+        object.__setattr__(self, "coupling", _finite(where, "coupling", self.coupling))
+
+    @property
+    def comp_factor(self) -> float:
+        """Drive compensation ``d/R − kappa``, wheel rad/s per steering rad/s (SPEC §2)."""
+        return self.offset / self.radius - self.coupling
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Actuator and command limits of every wheel module (SPEC §4).
+
+    Attributes
+    ----------
+    steer_rate : float
+        |steering rate| bound, rad/s.
+    steer_accel : float
+        |steering acceleration| bound, rad/s².
+    drive_speed : float
+        |drive speed| bound at the contact point, m/s (the motor's wheel-rate limit times R).
+    drive_accel : float
+        |drive acceleration| bound, m/s².
+    steer_jerk, drive_jerk : float
+        Jerk bounds used by the Ruckig smoothing, rad/s³ and m/s³.
+    max_translation, max_rotation : float or None
+        Largest commanded |(vx, vy)|, m/s, and |omega|, rad/s; None = unbounded.
+    """
+
+    steer_rate: float
+    steer_accel: float
+    drive_speed: float
+    drive_accel: float
+    steer_jerk: float = 400.0
+    drive_jerk: float = 20.0
+    max_translation: float | None = None
+    max_rotation: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("steer_rate", "steer_accel", "drive_speed", "drive_accel"):
+            object.__setattr__(self, name, _positive("limits", name, getattr(self, name)))
+        for name in ("steer_jerk", "drive_jerk"):
+            object.__setattr__(self, name, _positive("limits", name, getattr(self, name)))
+        for name in ("max_translation", "max_rotation"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _positive("limits", name, value))
+
+    def scaled_steering(self, factor: float) -> Limits:
+        """Limits with steering rate, acceleration and jerk divided by ``factor`` (slower base)."""
+        return replace(
+            self,
+            steer_rate=self.steer_rate / factor,
+            steer_accel=self.steer_accel / factor,
+            steer_jerk=self.steer_jerk / factor,
+        )
+
+
+_PLATFORM_KEYS = {"name", "d_max", "control_rate", "limits", "wheels"}
+_LIMIT_KEYS = {
+    "steer_rate",
+    "steer_accel",
+    "drive_speed",
+    "drive_accel",
+    "steer_jerk",
+    "drive_jerk",
+    "max_translation",
+    "max_rotation",
+}
+_LIMIT_REQUIRED = ("steer_rate", "steer_accel", "drive_speed", "drive_accel")
+_WHEEL_KEYS = {"name", "x", "y", "offset", "radius", "coupling"}
+_WHEEL_REQUIRED = ("name", "x", "y", "radius")
+
+
+@dataclass(frozen=True)
+class Platform:
+    """A base with two or more steerable standard wheels.
+
+    Attributes
+    ----------
+    name : str
+    wheels : tuple of Wheel
+        Two or more modules with distinct steering axes.
+    limits : Limits
+    d_max : float
+        Scale of the rotation in the scaled twist ``t* = (vx, vy, omega·d_max)``, m. Defaults to
+        the largest distance of a steering axis from the robot origin.
+    control_rate : float
+        Control cycle, Hz.
+    """
+
+    name: str
+    wheels: tuple[Wheel, ...]
+    limits: Limits
+    d_max: float = 0.0
+    control_rate: float = 50.0
+    _xy: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        wheels = tuple(self.wheels)
+        object.__setattr__(self, "wheels", wheels)
+        if len(wheels) < 2:
+            raise InputError(f"platform '{self.name}': needs two or more wheels, got {len(wheels)}")
+        names = [w.name for w in wheels]
+        if len(set(names)) != len(names):
+            raise InputError(f"platform '{self.name}': wheel names must be distinct, got {names}")
+        xy = np.array([[w.x, w.y] for w in wheels], dtype=float)
+        for i in range(len(wheels)):
+            for j in range(i):
+                if np.hypot(*(xy[i] - xy[j])) < 1e-9:
+                    raise InputError(
+                        f"platform '{self.name}': wheels '{names[j]}' and '{names[i]}' have "
+                        "coincident steering axes"
+                    )
+        object.__setattr__(self, "_xy", xy)
+        if self.d_max == 0.0:
+            object.__setattr__(self, "d_max", float(np.max(np.hypot(xy[:, 0], xy[:, 1]))))
+        object.__setattr__(self, "d_max", _positive(f"platform '{self.name}'", "d_max", self.d_max))
+        object.__setattr__(
+            self,
+            "control_rate",
+            _positive(f"platform '{self.name}'", "control_rate", self.control_rate),
+        )
+
+    # ----------------------------------------------------------------- derived arrays
+    @property
+    def n_wheels(self) -> int:
+        return len(self.wheels)
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.control_rate
+
+    @property
+    def axes(self) -> np.ndarray:
+        """Steering-axis positions, shape (W, 2), m, robot frame (a copy)."""
+        return self._xy.copy()
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Contact-point offsets d, shape (W,), m."""
+        return np.array([w.offset for w in self.wheels])
+
+    @property
+    def radii(self) -> np.ndarray:
+        """Wheel radii R, shape (W,), m."""
+        return np.array([w.radius for w in self.wheels])
+
+    @property
+    def comp_factors(self) -> np.ndarray:
+        """Drive compensation ``d/R − kappa`` per wheel, shape (W,)."""
+        return np.array([w.comp_factor for w in self.wheels])
+
+    def with_limits(self, limits: Limits) -> Platform:
+        return replace(self, limits=limits)
+
+    def __repr__(self) -> str:
+        return (
+            f"Platform(name={self.name!r}, wheels={[w.name for w in self.wheels]}, "
+            f"d_max={self.d_max:.4f}, control_rate={self.control_rate:g}, limits={self.limits!r})"
+        )
+
+    # ----------------------------------------------------------------- presets
+    @classmethod
+    def care_o_bot_3(cls) -> Platform:
+        """The Care-O-bot 3 base (SPEC §3).
+
+        Source: ipa320/cob_robots@hydro_dev(a1e5a49c) cob_hardware_config/cob3-3/config/base:
+        Platform.ini [Geom] Wheel{1..4}X/YPos = ±235/±185 mm, RadiusWheel = 75 mm,
+        DistSteerAxisToDriveWheelCenter = 22 mm; [DrivePrms] SteerDriveCoupling = 0.5,
+        MaxDriveRate = 12.267 rad/s (0.92 m/s at R = 0.075); MotionCtrl.ini [SteerCtrl]
+        DPhiMax = 10 rad/s, DDPhiMax = 40 rad/s²; CanCtrl.ini [Drive] AccIncrS = 500000 ->
+        25.6 rad/s² at the wheel (1.92 m/s²); [Thread] ThrUCarrCycleTimeS = 0.02 s;
+        cob_undercarriage_ctrl max_trans_velocity 1.1 m/s, max_rot_velocity 1.8 rad/s.
+        The jerk bounds are not in the public configuration: 400 rad/s³ and 20 m/s³ are ours.
+        """
+        wheels = tuple(
+            Wheel(name, x, y, radius=0.075, offset=0.022, coupling=0.5)
+            for name, x, y in (
+                ("fl", 0.235, 0.185),
+                ("bl", -0.235, 0.185),
+                ("br", -0.235, -0.185),
+                ("fr", 0.235, -0.185),
+            )
+        )
+        limits = Limits(
+            steer_rate=10.0,
+            steer_accel=40.0,
+            drive_speed=0.92,
+            drive_accel=1.92,
+            steer_jerk=400.0,
+            drive_jerk=20.0,
+            max_translation=1.1,
+            max_rotation=1.8,
+        )
+        return cls("care-o-bot-3", wheels, limits, d_max=0.0, control_rate=50.0)
+
+    # ----------------------------------------------------------------- TOML
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "platform") -> Platform:
+        """Build from a parsed platform-file table (SPEC §4); errors name ``where`` and the key."""
+        _check_keys(data, _PLATFORM_KEYS, ("name", "limits", "wheels"), where)
+        if not isinstance(data["name"], str):
+            raise InputError(f"{where}: 'name' must be a string")
+        lim = data["limits"]
+        if not isinstance(lim, dict):
+            raise InputError(f"{where}: 'limits' must be a table")
+        _check_keys(lim, _LIMIT_KEYS, _LIMIT_REQUIRED, f"{where}: [limits]")
+        wheels_raw = data["wheels"]
+        if not isinstance(wheels_raw, list):
+            raise InputError(f"{where}: 'wheels' must be an array of tables [[wheels]]")
+        wheels = []
+        for k, w in enumerate(wheels_raw):
+            if not isinstance(w, dict):
+                raise InputError(f"{where}: [[wheels]] #{k + 1} must be a table")
+            _check_keys(w, _WHEEL_KEYS, _WHEEL_REQUIRED, f"{where}: [[wheels]] #{k + 1}")
+            if not isinstance(w["name"], str):
+                raise InputError(f"{where}: [[wheels]] #{k + 1}: 'name' must be a string")
+            try:
+                wheels.append(Wheel(**w))
+            except InputError as exc:
+                raise InputError(f"{where}: {exc}") from None
+        try:
+            return cls(
+                name=data["name"],
+                wheels=tuple(wheels),
+                limits=Limits(**lim),
+                d_max=data.get("d_max", 0.0),
+                control_rate=data.get("control_rate", 50.0),
+            )
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Platform:
+        """Read a platform file (SPEC §4). Raises InputError naming the file and key at fault."""
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read platform file ({exc.strerror})") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{path}: malformed TOML: {exc}") from None
+        return cls.from_dict(data, where=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The platform-file table (SPEC §4); ``from_dict(p.to_dict()) == p``."""
+        lim = {
+            k: getattr(self.limits, k)
+            for k in sorted(_LIMIT_KEYS)
+            if getattr(self.limits, k) is not None
+        }
+        return {
+            "name": self.name,
+            "d_max": self.d_max,
+            "control_rate": self.control_rate,
+            "limits": lim,
+            "wheels": [
+                {
+                    "name": w.name,
+                    "x": w.x,
+                    "y": w.y,
+                    "offset": w.offset,
+                    "radius": w.radius,
+                    "coupling": w.coupling,
+                }
+                for w in self.wheels
+            ],
+        }
+
+    def to_toml(self) -> str:
+        """The platform file text; ``Platform.from_toml`` reads it back to an equal platform."""
+        d = self.to_dict()
+        lines = [
+            f"name = {_toml_str(d['name'])}",
+            f"d_max = {d['d_max']!r}",
+            f"control_rate = {d['control_rate']!r}",
+            "",
+            "[limits]",
+        ]
+        lines += [f"{k} = {v!r}" for k, v in d["limits"].items()]
+        for w in d["wheels"]:
+            lines += ["", "[[wheels]]", f"name = {_toml_str(w['name'])}"]
+            lines += [f"{k} = {w[k]!r}" for k in ("x", "y", "offset", "radius", "coupling")]
+        return "\n".join(lines) + "\n"
+
+
+def _toml_str(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _check_keys(
+    table: dict[str, Any], allowed: set[str], required: tuple[str, ...], where: str
+) -> None:
+    for key in table:
+        if key not in allowed:
+            raise InputError(f"{where}: unknown key '{key}'")
+    for key in required:
+        if key not in table:
+            raise InputError(f"{where}: missing key '{key}'")
+
+
+PRESETS = {"care-o-bot-3": Platform.care_o_bot_3}
+
+
+def load_platform(spec: str | Path | Platform | None) -> Platform:
+    """A preset name (``"care-o-bot-3"``), a TOML path, or a Platform; None = Care-O-bot 3."""
+    if spec is None:
+        return Platform.care_o_bot_3()
+    if isinstance(spec, Platform):
+        return spec
+    key = str(spec)
+    if key in PRESETS:
+        return PRESETS[key]()
+    path = Path(key)
+    if path.suffix.lower() != ".toml" and not path.exists():
+        raise InputError(
+            f"--platform: '{key}' is neither a preset ({', '.join(PRESETS)}) nor a TOML file"
+        )
+    return Platform.from_toml(path)
