@@ -290,6 +290,9 @@ class Platform:
                 wheels.append(Wheel(**w))
             except InputError as exc:
                 raise InputError(f"{where}: {exc}") from None
+        if "d_max" in data:
+            # 0 means "derive it" only for the dataclass default; in a file it is a bad value.
+            _positive(where, "d_max", data["d_max"])
         try:
             return cls(
                 name=data["name"],
@@ -309,6 +312,10 @@ class Platform:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise InputError(f"{path}: cannot read platform file ({exc.strerror})") from None
+        except UnicodeDecodeError as exc:
+            raise InputError(
+                f"{path}: malformed TOML: not UTF-8 text (byte {exc.start}: {exc.reason})"
+            ) from None
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
@@ -358,7 +365,16 @@ class Platform:
 
 
 def _toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """A TOML basic string: quote, backslash and control characters escaped (TOML 1.0)."""
+    out = []
+    for ch in s:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def _check_keys(
