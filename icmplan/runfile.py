@@ -1,0 +1,530 @@
+"""The run file (SPEC §7): one simulated or planned run, its NPZ form, and its summary metrics.
+
+A :class:`Run` holds, for ``n`` control steps and ``W`` wheels, the commanded and achieved
+motion, the wheel setpoints sent to the modules with their rates, and a ``meta`` dict (platform,
+limits, controller and its settings, scenario, icmplan version, counters). :meth:`Run.save`
+writes it atomically; :func:`load_run` reads it back; :func:`summarize` reduces it to the
+metrics of SPEC §7 and :func:`format_summary` prints them as a table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from icmplan.errors import InputError
+
+__all__ = [
+    "ARRAY_KEYS",
+    "EXTRA_KEYS",
+    "FLIP_SPEED",
+    "VIOLATION_RTOL",
+    "Run",
+    "check_writable",
+    "format_summary",
+    "load_run",
+    "summarize",
+    "write_summary_json",
+]
+
+#: Keys of SPEC §7, in table order; each is an array of the run (``meta`` is separate).
+ARRAY_KEYS = (
+    "t",
+    "cmd",
+    "twist",
+    "icm",
+    "steer",
+    "steer_rate",
+    "steer_accel",
+    "wheel_speed",
+    "wheel_accel",
+    "pose",
+    "slip",
+    "mode",
+    "solve_ms",
+)
+#: Optional extra keys: the command before clamping (NaN kept), the steering angles before row 0,
+#: and the wheel modules' actual steering angles and speeds (what the plant did).
+EXTRA_KEYS = ("cmd_raw", "steer_init", "steer_actual", "speed_actual")
+
+#: A setpoint violates its limit when it exceeds it by more than this, relative (SPEC §7).
+VIOLATION_RTOL = 1e-6
+#: Below this |wheel speed|, m/s, a sign change of the speed setpoint is not a flip (SPEC §7).
+FLIP_SPEED = 1e-3
+
+# (summary key, run key, limit key): the four setpoint kinds that have limits.
+_LIMITED = (
+    ("steer_rate", "steer_rate", "steer_rate"),
+    ("steer_accel", "steer_accel", "steer_accel"),
+    ("wheel_speed", "wheel_speed", "drive_speed"),
+    ("wheel_accel", "wheel_accel", "drive_accel"),
+)
+
+
+def _shape(key: str, n: int, w: int) -> tuple[int, ...]:
+    if key in ("t", "slip", "mode", "solve_ms"):
+        return (n,)
+    if key in ("cmd", "twist", "icm", "pose", "cmd_raw"):
+        return (n, 3)
+    if key == "steer_init":
+        return (w,)
+    return (n, w)
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One run: ``n`` control steps of a base with ``W`` wheels (SPEC §7).
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Time at the start of each control period, s.
+    cmd : ndarray, shape (n, 3)
+        Commanded twist ``(vx, vy, omega)`` after clamping to the command limits, robot frame;
+        zero on rows where the raw command was not finite (the safe stop's target).
+    twist : ndarray, shape (n, 3)
+        Achieved twist: least-squares fit of the simulated wheel motion, robot frame.
+    icm : ndarray, shape (n, 3)
+        Spherical ICM ``(rho, phi, theta)`` of the controller's output.
+    steer, steer_rate, steer_accel : ndarray, shape (n, W)
+        Steering setpoints sent to the wheel modules, rad (continuous, not wrapped), and their
+        backward differences, rad/s and rad/s²; row 0 differs from the initial angles at rest.
+    wheel_speed, wheel_accel : ndarray, shape (n, W)
+        Drive setpoints at the contact point, m/s, and their backward differences, m/s².
+    pose : ndarray, shape (n, 3)
+        World pose ``(x, y, heading)`` at the end of each period, from the achieved twist.
+    slip : ndarray, shape (n,)
+        RMS least-squares residual of the simulated wheel velocities, m/s.
+    mode : ndarray of int, shape (n,)
+        0 optimiser step, 1 PID fallback, 2 any other controller (or a safe stop).
+    solve_ms : ndarray, shape (n,)
+        Controller compute time per step, ms.
+    meta : dict
+        JSON-serialisable: ``platform`` (:meth:`Platform.to_dict`), ``limits``, ``controller``
+        (``{"name", "settings"}``), ``scenario``, ``icmplan`` (version), ``dt``, ``nan_steps``,
+        ``scaled_steps`` and whatever else the producer adds.
+    cmd_raw : ndarray, shape (n, 3), optional
+        The command as given, before clamping (NaN kept).
+    steer_init : ndarray, shape (W,), optional
+        Steering angles before row 0, rad.
+    steer_actual, speed_actual : ndarray, shape (n, W), optional
+        The wheel modules' steering angles, rad, and drive speeds, m/s, at the end of each
+        period (equal to the setpoints where these were feasible).
+    """
+
+    t: np.ndarray
+    cmd: np.ndarray
+    twist: np.ndarray
+    icm: np.ndarray
+    steer: np.ndarray
+    steer_rate: np.ndarray
+    steer_accel: np.ndarray
+    wheel_speed: np.ndarray
+    wheel_accel: np.ndarray
+    pose: np.ndarray
+    slip: np.ndarray
+    mode: np.ndarray
+    solve_ms: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+    cmd_raw: np.ndarray | None = None
+    steer_init: np.ndarray | None = None
+    steer_actual: np.ndarray | None = None
+    speed_actual: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t, dtype=float)
+        if t.ndim != 1:
+            raise InputError(f"run: 't' must have shape (n,), got {t.shape}")
+        steer = np.asarray(self.steer, dtype=float)
+        if steer.ndim != 2 or steer.shape[0] != t.shape[0]:
+            raise InputError(f"run: 'steer' must have shape ({t.shape[0]}, W), got {steer.shape}")
+        n, w = steer.shape
+        for key in ARRAY_KEYS + EXTRA_KEYS:
+            value = getattr(self, key)
+            if value is None:
+                continue
+            arr = np.asarray(value, dtype=np.int64 if key == "mode" else float)
+            if arr.shape != _shape(key, n, w):
+                raise InputError(
+                    f"run: '{key}' must have shape {_shape(key, n, w)}, got {arr.shape}"
+                )
+            arr = arr.copy()
+            arr.setflags(write=False)
+            object.__setattr__(self, key, arr)
+        object.__setattr__(self, "meta", dict(self.meta))
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def n(self) -> int:
+        """Number of control steps."""
+        return int(self.t.shape[0])
+
+    @property
+    def n_wheels(self) -> int:
+        return int(self.steer.shape[1])
+
+    @property
+    def dt(self) -> float:
+        """Control period, s (``meta['dt']``, else from ``t``)."""
+        if "dt" in self.meta:
+            return float(self.meta["dt"])
+        if self.n >= 2:
+            return float(self.t[1] - self.t[0])
+        raise InputError("run: cannot tell the control period (no meta 'dt', fewer than 2 rows)")
+
+    @property
+    def initial_steer(self) -> np.ndarray:
+        """Steering angles before row 0, rad, shape (W,): ``steer_init`` or from row 0's rate."""
+        if self.steer_init is not None:
+            return np.asarray(self.steer_init)
+        return np.asarray(self.steer[0] - self.steer_rate[0] * self.dt)
+
+    @property
+    def controller(self) -> str:
+        c = self.meta.get("controller", {})
+        return str(c.get("name", "")) if isinstance(c, dict) else str(c)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every array key present (SPEC §7 keys and the extras that are set)."""
+        out = {k: getattr(self, k) for k in ARRAY_KEYS}
+        out.update({k: getattr(self, k) for k in EXTRA_KEYS if getattr(self, k) is not None})
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"Run(controller={self.controller!r}, scenario={self.meta.get('scenario', '')!r}, "
+            f"n={self.n}, wheels={self.n_wheels}, duration={self.n * self.dt:g} s)"
+            if self.n
+            else "Run(empty)"
+        )
+
+    # ----------------------------------------------------------------- files
+    def save(self, path: str | Path) -> None:
+        """Write the run as NPZ (SPEC §7), atomically: a temporary file beside ``path`` is
+        renamed onto it, so ``path`` is either the old file or the complete new one.
+
+        Raises
+        ------
+        InputError
+            If ``path`` cannot be written (naming it); nothing is left behind.
+        """
+        data: dict[str, Any] = dict(self.arrays())
+        data["meta"] = np.array(_dumps(self.meta))
+
+        def write(f: IO[bytes]) -> None:
+            np.savez(f, **data)
+
+        _atomic_write(path, write)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, set | frozenset):
+        return sorted(o)
+    return repr(o)
+
+
+def _dumps(obj: Any, indent: int | None = None) -> str:
+    return json.dumps(obj, default=_json_default, indent=indent, allow_nan=True)
+
+
+def check_writable(path: str | Path) -> Path:
+    """Raise InputError (naming ``path``) unless a file can be written there; write nothing.
+
+    Call it before a long run so a bad ``--out`` fails at once. The directory must exist; a
+    probe file is created in it and removed (this also catches read-only file systems).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: cannot write output: is a directory")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{p}: cannot write output: directory '{parent}' does not exist")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise InputError(f"{p}: cannot write output: permission denied")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=parent)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return p
+
+
+def _atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
+    p = check_writable(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except OSError as exc:
+        _unlink_quietly(tmp)
+        raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
+    except BaseException:
+        _unlink_quietly(tmp)
+        raise
+
+
+def _unlink_quietly(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def load_run(path: str | Path) -> Run:
+    """Read a run file written by :meth:`Run.save` (or any NPZ with the SPEC §7 keys).
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read, is not an NPZ, lacks a key or has a key of the wrong shape.
+    """
+    p = Path(path)
+    try:
+        npz = np.load(p, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such run file") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{p}: not a run file ({exc})") from None
+    with npz:
+        if not hasattr(npz, "files"):
+            raise InputError(f"{p}: not a run file (a bare array, not an NPZ archive)")
+        missing = [k for k in (*ARRAY_KEYS, "meta") if k not in npz.files]
+        if missing:
+            raise InputError(f"{p}: not a run file: missing key '{missing[0]}'")
+        kwargs: dict[str, Any] = {k: npz[k] for k in ARRAY_KEYS}
+        kwargs.update({k: npz[k] for k in EXTRA_KEYS if k in npz.files})
+        try:
+            meta = json.loads(str(npz["meta"]))
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{p}: key 'meta' is not JSON text ({exc.msg})") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{p}: key 'meta' must be a JSON object")
+    try:
+        return Run(meta=meta, **kwargs)
+    except InputError as exc:
+        raise InputError(f"{p}: {exc}") from None
+
+
+# --------------------------------------------------------------------------- metrics
+def _limits(run: Run) -> dict[str, float]:
+    lim = run.meta.get("limits")
+    if not isinstance(lim, dict):
+        plat = run.meta.get("platform")
+        lim = plat.get("limits") if isinstance(plat, dict) else None
+    if not isinstance(lim, dict):
+        raise InputError("run: meta has no 'limits' (needed for the limit ratios)")
+    try:
+        return {
+            k: float(lim[k]) for k in ("steer_rate", "steer_accel", "drive_speed", "drive_accel")
+        }
+    except KeyError as exc:
+        raise InputError(f"run: meta 'limits' lacks key {exc}") from None
+
+
+def count_flips(speed: np.ndarray, threshold: float = FLIP_SPEED) -> np.ndarray:
+    """Sign changes of each wheel's speed while |v| > ``threshold``, shape (W,).
+
+    Samples at or below ``threshold`` are skipped, so a change between two samples above it
+    counts, whether they are consecutive or separated by a stretch below it.
+    """
+    v = np.asarray(speed, dtype=float)
+    out = np.zeros(v.shape[1], dtype=int)
+    for i in range(v.shape[1]):
+        s = np.sign(v[np.abs(v[:, i]) > threshold, i])
+        out[i] = int(np.count_nonzero(s[1:] != s[:-1]))
+    return out
+
+
+def summarize(run: Run) -> dict[str, Any]:
+    """Metrics of a run (SPEC §7), JSON-serialisable.
+
+    Returns
+    -------
+    dict with
+        ``controller``, ``scenario``, ``n_steps``, ``duration`` (s);
+        ``peak_steer_rate`` (rad/s), ``peak_steer_accel`` (rad/s²), ``peak_wheel_speed`` (m/s),
+        ``peak_wheel_accel`` (m/s²): largest |setpoint| over wheels and rows, each also as
+        ``<key>_ratio`` to its limit;
+        ``violations``: the number of (sample, kind) pairs in which some wheel's setpoint of
+        that kind exceeds its limit by more than ``VIOLATION_RTOL`` relative, the sum of
+        ``violations_steer_rate``, ``violations_steer_accel``, ``violations_wheel_speed`` and
+        ``violations_wheel_accel`` (each a count of samples);
+        ``tracking_rms``: RMS over rows of ‖t*achieved − t*cmd‖ with ``t* = (vx, vy,
+        omega·d_max)``, m/s, over the rows whose raw command was finite;
+        ``slip_rms``, ``slip_max`` (m/s); ``flips`` (see :func:`count_flips`, summed over
+        wheels); ``steer_travel``: Σ over wheels of Σ|Δsteer| from the initial angles, rad;
+        ``fallback_fraction`` (share of rows with mode 1); ``solve_ms_p50``, ``solve_ms_p99``,
+        ``solve_ms_max``; ``nan_steps``, ``scaled_steps`` (from ``meta``).
+    """
+    lim = _limits(run)
+    n = run.n
+    out: dict[str, Any] = {
+        "controller": run.controller,
+        "scenario": str(run.meta.get("scenario", "")),
+        "n_steps": n,
+        "duration": n * run.dt if n else 0.0,
+    }
+    total = 0
+    for key, arr_key, lim_key in _LIMITED:
+        a = np.abs(np.asarray(getattr(run, arr_key)))
+        peak = float(a.max()) if a.size else 0.0
+        out[f"peak_{key}"] = peak
+        out[f"peak_{key}_ratio"] = peak / lim[lim_key]
+    for key, arr_key, lim_key in _LIMITED:
+        a = np.abs(np.asarray(getattr(run, arr_key)))
+        count = int(np.count_nonzero(np.any(a > lim[lim_key] * (1.0 + VIOLATION_RTOL), axis=1)))
+        out[f"violations_{key}"] = count
+        total += count
+    out["violations"] = total
+
+    d_max = float(run.meta.get("platform", {}).get("d_max", 1.0))
+    scale = np.array([1.0, 1.0, d_max])
+    err = (run.twist - run.cmd) * scale
+    rows = np.ones(n, dtype=bool)
+    if run.cmd_raw is not None:
+        rows = np.all(np.isfinite(run.cmd_raw), axis=1)
+    e2 = np.sum(err[rows] ** 2, axis=1)
+    out["tracking_rms"] = float(np.sqrt(np.mean(e2))) if e2.size else 0.0
+    out["slip_rms"] = float(np.sqrt(np.mean(run.slip**2))) if n else 0.0
+    out["slip_max"] = float(np.max(run.slip)) if n else 0.0
+    out["flips"] = int(np.sum(count_flips(run.wheel_speed))) if n else 0
+    if n:
+        steps = np.diff(np.vstack([run.initial_steer[None, :], run.steer]), axis=0)
+        out["steer_travel"] = float(np.sum(np.abs(steps)))
+    else:
+        out["steer_travel"] = 0.0
+    out["fallback_fraction"] = float(np.mean(run.mode == 1)) if n else 0.0
+    ms = run.solve_ms
+    out["solve_ms_p50"] = float(np.percentile(ms, 50)) if n else 0.0
+    out["solve_ms_p99"] = float(np.percentile(ms, 99)) if n else 0.0
+    out["solve_ms_max"] = float(np.max(ms)) if n else 0.0
+    out["nan_steps"] = int(run.meta.get("nan_steps", 0))
+    out["scaled_steps"] = int(run.meta.get("scaled_steps", 0))
+    return out
+
+
+def write_summary_json(summary: Mapping[str, Any], path: str | Path) -> None:
+    """Write a summary (or any JSON-serialisable mapping) atomically; InputError if unwritable."""
+    text = _dumps(dict(summary), indent=2) + "\n"
+
+    def write(f: IO[bytes]) -> None:
+        f.write(text.encode("utf-8"))
+
+    _atomic_write(path, write)
+
+
+# (key, label, unit) rows of the text table; ratios are printed beside their peaks.
+_TABLE = (
+    ("duration", "duration", "s"),
+    ("peak_steer_rate", "peak steer rate", "rad/s"),
+    ("peak_steer_accel", "peak steer accel", "rad/s²"),
+    ("peak_wheel_speed", "peak wheel speed", "m/s"),
+    ("peak_wheel_accel", "peak wheel accel", "m/s²"),
+    ("violations", "violations", "samples"),
+    ("violations_steer_rate", "  steer rate", "samples"),
+    ("violations_steer_accel", "  steer accel", "samples"),
+    ("violations_wheel_speed", "  wheel speed", "samples"),
+    ("violations_wheel_accel", "  wheel accel", "samples"),
+    ("tracking_rms", "tracking rms", "m/s"),
+    ("slip_rms", "slip rms", "m/s"),
+    ("slip_max", "slip max", "m/s"),
+    ("flips", "flips", ""),
+    ("steer_travel", "steer travel", "rad"),
+    ("fallback_fraction", "fallback fraction", ""),
+    ("solve_ms_p50", "solve p50", "ms"),
+    ("solve_ms_p99", "solve p99", "ms"),
+    ("nan_steps", "NaN steps", ""),
+    ("scaled_steps", "scaled steps", ""),
+)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        if not math.isfinite(v):
+            return str(v)
+        if v == 0.0:
+            return "0"
+        return f"{v:.4g}"
+    return str(value)
+
+
+def format_summary(
+    summary: Mapping[str, Any] | Sequence[tuple[str, Mapping[str, Any]]],
+) -> str:
+    """A readable text table of one summary, or of several side by side.
+
+    Parameters
+    ----------
+    summary : dict, or list of (name, dict)
+        One column per named summary (a bare dict is one column named by its ``controller``).
+        Peaks carry their limit ratio in brackets, ``0.42 (4.2% lim)``; keys missing from a
+        summary print as ``-``.
+    """
+    if isinstance(summary, Mapping):
+        columns = [(str(summary.get("controller", "") or "run"), summary)]
+    else:
+        columns = [(str(name), s) for name, s in summary]
+    rows: list[tuple[str, list[str]]] = []
+    for key, label, unit in _TABLE:
+        if not any(key in s for _, s in columns):
+            continue
+        cells = []
+        for _, s in columns:
+            if key not in s:
+                cells.append("-")
+                continue
+            cell = _fmt(s[key])
+            ratio = s.get(f"{key}_ratio")
+            if ratio is not None:
+                cell += f" ({100.0 * float(ratio):.0f}%)"
+            cells.append(cell)
+        rows.append((f"{label} [{unit}]" if unit else label, cells))
+    head = ["", *[name for name, _ in columns]]
+    widths = [max(len(head[0]), *(len(r[0]) for r in rows))] if rows else [len(head[0])]
+    for j in range(len(columns)):
+        widths.append(max(len(head[j + 1]), *(len(r[1][j]) for r in rows)) if rows else 0)
+    lines = [
+        "  ".join(
+            [head[0].ljust(widths[0])]
+            + [h.rjust(w) for h, w in zip(head[1:], widths[1:], strict=True)]
+        )
+    ]
+    lines.append("  ".join("-" * w for w in widths))
+    for label, cells in rows:
+        lines.append(
+            "  ".join(
+                [label.ljust(widths[0])]
+                + [c.rjust(w) for c, w in zip(cells, widths[1:], strict=True)]
+            )
+        )
+    scen = {str(s.get("scenario", "")) for _, s in columns} - {""}
+    if len(scen) == 1:
+        lines.insert(0, f"scenario: {scen.pop()}")
+    return "\n".join(lines)

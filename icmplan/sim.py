@@ -1,0 +1,381 @@
+"""Closed-loop simulation: controller (→ smoother) → limited wheel modules → achieved motion.
+
+:func:`simulate` runs any :class:`~icmplan.controllers.base.Controller` on a command sequence
+and returns a :class:`~icmplan.runfile.Run`. The plant is :class:`WheelModules`: each wheel's
+steering is a profiled position controller within its steering-rate and -acceleration limits,
+each drive follows its speed setpoint within the drive-acceleration and -speed limits. The
+achieved twist is the least-squares fit of the modules' motion (:func:`estimate_twist`), its
+residual is the slip, and the pose integrates the achieved twist. The simulation models
+kinematics and actuator limits, not forces: wheels that disagree on the ICM show as slip.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+import icmplan
+from icmplan.controllers.base import Controller, Mode, Setpoint, WheelState
+from icmplan.errors import InputError
+from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses, twist_to_icm
+from icmplan.platform import Platform
+from icmplan.runfile import Run
+
+__all__ = ["Smoother", "WheelModules", "safe_stop", "simulate"]
+
+#: Relative slack on the limits when deciding that a setpoint is feasible and executed exactly:
+#: finite differences of a sequence planned at the limit land a few ulps either side of it.
+_FEASIBLE_RTOL = 1e-9
+#: A module within this (relative) distance of its previous setpoint is on it, rad.
+_SYNC_TOL = 1e-9
+
+
+class Smoother(Protocol):
+    """Optional stage between controller and wheel modules (e.g. Ruckig jerk limiting)."""
+
+    def reset(self, state: WheelState) -> None: ...
+
+    def step(self, setpoint: Setpoint, state: WheelState) -> Setpoint: ...
+
+
+@dataclass
+class WheelModules:
+    """The wheel modules of a platform: steering and drive actuators with limits.
+
+    Steering: a profiled position controller per wheel. Given the setpoint ``s_k`` for the end
+    of the period and the previous setpoint ``s_{k−1}``, it takes the rate
+    ``(s_k − s)/dt`` when that is within ``steer_rate`` and changes the current rate by no more
+    than ``steer_accel·dt`` (then it lands on the setpoint exactly); otherwise it commands the
+    feed-forward rate ``(s_k − s_{k−1})/dt`` plus an approach rate towards the setpoint capped so
+    that it can brake in time (the discrete form of ``sqrt(2·a·|e|)``), and clips that to the
+    acceleration and rate limits: a module asked for more saturates and catches up without
+    overshooting a stationary target. The rate is held over the period (angles change linearly).
+
+    Drive: the speed moves towards its setpoint by at most ``drive_accel·dt`` per period and
+    stays within ``±drive_speed``.
+
+    Attributes (state, each shape (W,))
+    -----------------------------------
+    steer : rad, continuous;  steer_rate : rad/s;  speed : m/s;  speed_rate : m/s²;
+    last_steer_setpoint : rad (for the feed-forward).
+    """
+
+    platform: Platform
+    steer: np.ndarray
+    steer_rate: np.ndarray
+    speed: np.ndarray
+    speed_rate: np.ndarray
+    last_steer_setpoint: np.ndarray
+
+    @classmethod
+    def at_rest(cls, platform: Platform, steer: Any = None) -> WheelModules:
+        s = WheelState.at_rest(platform, steer)
+        return cls(
+            platform,
+            s.steer.copy(),
+            s.steer_rate.copy(),
+            s.speed.copy(),
+            s.speed_rate.copy(),
+            s.steer.copy(),
+        )
+
+    def state(self) -> WheelState:
+        """The measured state (copies)."""
+        return WheelState(
+            self.steer.copy(), self.steer_rate.copy(), self.speed.copy(), self.speed_rate.copy()
+        )
+
+    def step(self, steer_setpoint: np.ndarray, speed_setpoint: np.ndarray) -> None:
+        """Advance one control period towards the setpoints (shape (W,) each)."""
+        lim = self.platform.limits
+        dt = self.platform.dt
+        target = np.asarray(steer_setpoint, dtype=float)
+        s, r = self.steer, self.steer_rate
+        vmax, amax = lim.steer_rate, lim.steer_accel
+        dv = amax * dt
+
+        exact_rate = (target - s) / dt
+        # Exact execution while the module is on its previous setpoint (a feasible sequence
+        # keeps it there); a module that lags catches up on the braking-limited profile below,
+        # which also lands on the setpoint, so that it never arrives faster than it can stop.
+        synced = np.abs(s - self.last_steer_setpoint) <= _SYNC_TOL * (1.0 + np.abs(s))
+        exact = (
+            synced
+            & (np.abs(exact_rate) <= vmax * (1.0 + _FEASIBLE_RTOL))
+            & (np.abs(exact_rate - r) <= dv * (1.0 + _FEASIBLE_RTOL))
+        )
+
+        # Feed-forward: the setpoint's own rate. What remains is the lag behind the previous
+        # setpoint, closed at an approach rate u = m·a·dt from which braking by a·dt per period
+        # stops within the lag (a·dt²·m(m+1)/2 ≤ |lag|, about sqrt(2·a·|lag|) for a large lag),
+        # and at most the whole lag in one period.
+        ff = (target - self.last_steer_setpoint) / dt
+        lag = self.last_steer_setpoint - s
+        m = 0.5 * (np.sqrt(1.0 + 8.0 * np.abs(lag) / (amax * dt * dt)) - 1.0)
+        approach = np.minimum(m * dv, np.abs(lag) / dt)
+        want = ff + np.sign(lag) * approach
+        want = np.clip(want, r - dv, r + dv)
+        want = np.clip(want, -vmax, vmax)
+        new_rate = np.where(exact, exact_rate, want)
+        new_steer = np.where(exact, target, s + want * dt)
+
+        v = self.speed
+        vs = np.asarray(speed_setpoint, dtype=float)
+        ddv = lim.drive_accel * dt
+        new_speed = np.clip(vs, v - ddv, v + ddv)
+        new_speed = np.clip(new_speed, -lim.drive_speed, lim.drive_speed)
+
+        self.steer_rate = new_rate
+        self.steer = new_steer
+        self.speed_rate = (new_speed - v) / dt
+        self.speed = new_speed
+        self.last_steer_setpoint = target.copy()
+
+
+def safe_stop(platform: Platform, state: WheelState, icm: np.ndarray | None = None) -> Setpoint:
+    """Setpoints that bring the base to standstill within the limits while the wheels agree.
+
+    The steering angles are held (a steering rate still running is braked by one common factor
+    at no more than ``steer_accel``); all wheel speeds are scaled down by one common factor so
+    the largest falls by at most ``drive_accel·dt``: the wheels keep agreeing on one ICM and
+    stop together. Mode OTHER.
+    """
+    lim = platform.limits
+    dt = platform.dt
+    r = np.asarray(state.steer_rate, dtype=float)
+    rmax = float(np.max(np.abs(r))) if r.size else 0.0
+    rf = max(0.0, 1.0 - lim.steer_accel * dt / rmax) if rmax > 0.0 else 0.0
+    steer = state.steer + rf * r * dt
+    v = np.asarray(state.speed, dtype=float)
+    vmax = float(np.max(np.abs(v))) if v.size else 0.0
+    vf = max(0.0, 1.0 - lim.drive_accel * dt / vmax) if vmax > 0.0 else 0.0
+    speed = vf * v
+    if icm is None:
+        twist, _ = estimate_twist(platform, steer, speed)
+        icm = twist_to_icm(twist, platform.d_max)
+    else:
+        icm = np.array([vf * float(icm[0]), float(icm[1]), float(icm[2])])
+    return Setpoint(
+        steer, speed, np.asarray(icm, dtype=float), Mode.OTHER, 0.0, {"safe_stop": True}
+    )
+
+
+def _settings_of(obj: Any) -> Any:
+    settings = getattr(obj, "settings", None)
+    if callable(settings):
+        try:
+            return settings()
+        except Exception:  # a smoother's settings() is optional; its repr is enough
+            return repr(obj)
+    return repr(obj)
+
+
+def _finite_setpoint(sp: Setpoint, w: int) -> bool:
+    steer = np.asarray(sp.steer, dtype=float)
+    speed = np.asarray(sp.speed, dtype=float)
+    return (
+        steer.shape == (w,)
+        and speed.shape == (w,)
+        and bool(np.all(np.isfinite(steer)))
+        and bool(np.all(np.isfinite(speed)))
+    )
+
+
+def simulate(
+    platform: Platform,
+    commands: Any,
+    controller: Controller,
+    *,
+    initial_steer: Any = None,
+    smoother: Smoother | None = None,
+    scenario: str = "",
+    preview: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Run:
+    """Run ``controller`` in closed loop on ``commands`` and record the run (SPEC §7).
+
+    Parameters
+    ----------
+    platform : Platform
+    commands : array_like, shape (n, 3)
+        Commanded twists ``(vx, vy, omega)``, robot frame, one per control period
+        ``platform.dt``, held over it: row k is the command at ``t = k·dt``. Each row is
+        clamped to the command limits (:func:`clamp_command`). A row that is not finite (NaN or
+        inf) is not given to the controller: a safe stop (:func:`safe_stop`) holds the steering
+        and brings the wheels to rest together within ``drive_accel``; such rows get mode 2 and
+        are counted as ``nan_steps``. When finite commands resume, controller and smoother are
+        reset to the wheel state then (their memory is stale).
+    controller : Controller
+    initial_steer : array_like, shape (W,) or scalar, optional
+        Steering angles at the start, rad; default 0 (rolling along +x). The base starts at rest.
+    smoother : optional
+        ``reset(state)`` and ``step(setpoint, state) -> Setpoint``, applied between controller
+        and wheel modules (not to safe-stop rows).
+    scenario : str
+        Name recorded in ``meta``.
+    preview : array_like, shape (m, 3), optional
+        Commands the controller may preview (default ``commands``); a controller with
+        ``preview_steps = p`` gets rows k..k+p−1 (clamped; padded with the last row; non-finite
+        rows replaced by zero), with row 0 replaced by the clamped command of step k.
+    progress : callable(k, n), optional
+        Called after each step with the number of steps done and the total.
+
+    Returns
+    -------
+    Run
+        Setpoint rates and accelerations are backward differences of the setpoints; row 0's
+        are taken from the initial state at rest. ``solve_ms`` is the controller's own figure,
+        or the wall time of ``controller.step`` where it reports 0.
+    """
+    cmd_raw = np.asarray(commands, dtype=float)
+    if cmd_raw.ndim != 2 or cmd_raw.shape[1] != 3 or cmd_raw.shape[0] < 1:
+        raise InputError(
+            f"simulate: commands must have shape (n, 3) with n ≥ 1, got {cmd_raw.shape}"
+        )
+    n = cmd_raw.shape[0]
+    w = platform.n_wheels
+    dt = platform.dt
+    if initial_steer is None:
+        steer0 = np.zeros(w)
+    else:
+        try:
+            steer0 = np.broadcast_to(np.asarray(initial_steer, dtype=float), (w,)).copy()
+        except ValueError:
+            raise InputError(
+                f"simulate: initial_steer must have {w} angles, got {np.shape(initial_steer)}"
+            ) from None
+        if not np.all(np.isfinite(steer0)):
+            raise InputError("simulate: initial_steer must be finite")
+
+    finite = np.all(np.isfinite(cmd_raw), axis=1)
+    cmd = np.zeros_like(cmd_raw)
+    scaled = np.zeros(n, dtype=bool)
+    if np.any(finite):
+        cmd[finite], scaled[finite] = clamp_command(platform, cmd_raw[finite])
+
+    p_steps = int(getattr(controller, "preview_steps", 0) or 0)
+    prev_all = None
+    if p_steps > 0:
+        src = cmd_raw if preview is None else np.asarray(preview, dtype=float)
+        if src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 1:
+            raise InputError(f"simulate: preview must have shape (m, 3), got {src.shape}")
+        ok = np.all(np.isfinite(src), axis=1)
+        prev_all = np.zeros_like(src)
+        if np.any(ok):
+            prev_all[ok], _ = clamp_command(platform, src[ok])
+        # Pad once so every window k..k+p−1 exists.
+        need = n + p_steps - prev_all.shape[0]
+        if need > 0:
+            prev_all = np.vstack([prev_all, np.repeat(prev_all[-1:], need, axis=0)])
+
+    modules = WheelModules.at_rest(platform, steer0)
+    state = modules.state()
+    controller.reset(state)
+    if smoother is not None:
+        smoother.reset(state)
+
+    out_steer = np.zeros((n, w))
+    out_speed = np.zeros((n, w))
+    out_icm = np.zeros((n, 3))
+    act_steer = np.zeros((n, w))
+    act_speed = np.zeros((n, w))
+    mode = np.zeros(n, dtype=np.int64)
+    solve_ms = np.zeros(n)
+    nan_steps = 0
+    bad_setpoints = 0
+    stopping = False
+    last_icm: np.ndarray | None = None
+
+    for k in range(n):
+        t = k * dt
+        sp: Setpoint | None = None
+        if finite[k]:
+            if stopping:
+                controller.reset(state)
+                if smoother is not None:
+                    smoother.reset(state)
+                stopping = False
+            window = None
+            if prev_all is not None:
+                window = prev_all[k : k + p_steps].copy()
+                window[0] = cmd[k]
+            t0 = time.perf_counter()
+            sp = controller.step(t, cmd[k].copy(), state, window)
+            elapsed = (time.perf_counter() - t0) * 1e3
+            solve_ms[k] = sp.solve_ms if sp.solve_ms > 0.0 else elapsed
+            if smoother is not None and _finite_setpoint(sp, w):
+                sp = smoother.step(sp, state)
+            if not _finite_setpoint(sp, w):
+                # A controller must never emit NaN; if one does, the base stops safely.
+                bad_setpoints += 1
+                sp = None
+        else:
+            nan_steps += 1
+        if sp is None:
+            sp = safe_stop(platform, state, last_icm)
+            stopping = True
+            mode[k] = int(Mode.OTHER)
+        else:
+            mode[k] = int(sp.mode)
+        out_steer[k] = sp.steer
+        out_speed[k] = sp.speed
+        icm_k = np.asarray(sp.icm, dtype=float).reshape(3)
+        out_icm[k] = icm_k if np.all(np.isfinite(icm_k)) else 0.0
+        last_icm = out_icm[k].copy()
+        modules.step(out_steer[k], out_speed[k])
+        act_steer[k] = modules.steer
+        act_speed[k] = modules.speed
+        state = modules.state()
+        if progress is not None:
+            progress(k + 1, n)
+
+    twist, slip = estimate_twist(platform, act_steer, act_speed)
+    pose = integrate_poses(twist, dt)
+    prev_steer = np.vstack([steer0[None, :], out_steer[:-1]])
+    steer_rate = (out_steer - prev_steer) / dt
+    steer_accel = np.diff(np.vstack([np.zeros((1, w)), steer_rate]), axis=0) / dt
+    prev_speed = np.vstack([np.zeros((1, w)), out_speed[:-1]])
+    wheel_accel = (out_speed - prev_speed) / dt
+
+    meta: dict[str, Any] = {
+        "platform": platform.to_dict(),
+        "limits": asdict(platform.limits),
+        "controller": {"name": controller.name, "settings": controller.settings()},
+        "smoother": None
+        if smoother is None
+        else {
+            "name": type(smoother).__name__,
+            "settings": _settings_of(smoother),
+        },
+        "scenario": scenario,
+        "icmplan": icmplan.__version__,
+        "dt": dt,
+        "n_steps": n,
+        "nan_steps": nan_steps,
+        "scaled_steps": int(np.count_nonzero(scaled)),
+        "bad_setpoints": bad_setpoints,
+    }
+    return Run(
+        t=np.arange(n) * dt,
+        cmd=cmd,
+        twist=twist,
+        icm=out_icm,
+        steer=out_steer,
+        steer_rate=steer_rate,
+        steer_accel=steer_accel,
+        wheel_speed=out_speed,
+        wheel_accel=wheel_accel,
+        pose=pose,
+        slip=slip,
+        mode=mode,
+        solve_ms=solve_ms,
+        meta=meta,
+        cmd_raw=cmd_raw,
+        steer_init=steer0,
+        steer_actual=act_steer,
+        speed_actual=act_speed,
+    )
