@@ -1,0 +1,737 @@
+"""The optimal-control problem shared by the MPC and the offline planner.
+
+One problem, described by a frozen :class:`OCPSpec` and built once into an :class:`OCP` (a
+CasADi ``nlpsol`` Function), then solved many times with new parameters and a warm start.
+
+Formulation
+-----------
+The grid is the output grid of the wheel modules (``dt`` = control period). Node ``k`` =
+0..N−1 is the setpoint sent at step k; node −1 is the measured state (the previous setpoint).
+Per node the decision variables are
+
+* the spherical ICM as a **signed magnitude and a unit direction**: ``t*_k = rho_k·u_k`` with
+  ``|u_k| = 1`` (``u`` is the direction of the scaled twist on the unit sphere, ``rho`` may be
+  negative). The direction is defined at standstill (rho = 0), at pure rotation (where phi is
+  not) and across phi's wrap-around; reversing is ``rho`` passing through zero with ``u`` and
+  the wheels fixed. (``parametrisation="spherical"`` uses ``(phi, theta)`` for ``u`` instead:
+  kept for comparison, see ``notes/ocp.md``.)
+* per wheel the steering angle ``s_k`` (continuous, not wrapped), its rate ``r_k`` and the
+  contact-point speed ``v_k``, as a discrete double integrator (steering) and integrator
+  (speed) driven by normalised accelerations: ``r_k = r_{k−1} + dt·a_max·α_k``,
+  ``s_k = s_{k−1} + dt·r_k``, ``v_k = v_{k−1} + dt·b_max·β_k``. So the rates and
+  accelerations are exactly the finite differences the modules see on the output grid, and their
+  bounds are simple bounds: ``|α|, |β| ≤ 1``, ``|r| ≤ rate limit``, ``|v| ≤ speed limit``.
+
+Wheel coupling, for each wheel i with axis velocity ``(a_i, b_i)`` of the *direction* twist
+(``kinematics.axis_velocities`` of ``u``):
+
+* parallel: ``a_i sin s_i − b_i cos s_i = 0`` — the rolling direction is parallel to the axis
+  velocity. Smooth, blind to the two branches (s and s + pi), independent of rho (so it is
+  regular at standstill), and harmless where the ICM crosses the steering axis (a = b = 0: the
+  angle is free there and its rate is still bounded);
+* speed: ``v_i = rho·(a_i cos s_i + b_i sin s_i + omega_u·d_i)``, the contact-point speed of
+  :func:`icmplan.kinematics.wheel_setpoints` at the chosen branch.
+
+Inequalities per wheel and node: drive-motor limit with the compensation term (SPEC §2),
+``|v + R·(d/R − kappa)·r| ≤ drive_speed``; optionally the lateral (centripetal) acceleration
+``|v·r| ≤ lateral_accel``; and the platform's command limits on ``t*``.
+
+Cost: the tracking error of the scaled twist ``‖rho·u − t*_cmd‖²`` normalised by the speed limit,
+plus small penalties on the normalised steering and drive accelerations and on the lateral
+acceleration ``v·r`` (without it the optimiser steers a moving wheel to shed speed faster than
+the drive may brake, e.g. swings the wheels by pi to reverse).
+
+Variables are ordered stage by stage (``u_0, x_1, u_1, …, x_N``) and the constraints as
+"dynamics, then path constraints" per stage, so structure-exploiting solvers (fatrop) see the
+OCP structure; IPOPT does not care.
+
+For the planner: build an :class:`OCPSpec` with ``horizon`` = the number of steps of the whole
+scenario, pass the known command profile to :meth:`OCP.solve` and optionally a terminal
+condition (``terminal="rest"``: wheels stopped, speeds zero at the end).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from icmplan.controllers.base import WheelState
+from icmplan.kinematics import axis_velocities, icm_to_twist, unscaled_twist, wheel_setpoints
+from icmplan.platform import Platform
+
+__all__ = [
+    "OCP",
+    "Guess",
+    "OCPResult",
+    "OCPSpec",
+    "Parametrisation",
+    "Solver",
+    "Terminal",
+    "Weights",
+]
+
+Solver = Literal["ipopt", "fatrop", "sqpmethod"]
+Parametrisation = Literal["unit", "spherical"]
+Terminal = Literal["none", "steer_stop", "rest"]
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights, all dimensionless (each term is normalised, see the module docstring).
+
+    Attributes
+    ----------
+    track : float
+        On ``‖t* − t*_cmd‖² / drive_speed²`` per node.
+    steer_accel : float
+        On ``(steering acceleration / limit)²`` per wheel and node.
+    drive_accel : float
+        On ``(drive acceleration / limit)²`` per wheel and node.
+    lateral : float
+        On ``(v·steer_rate / drive_accel)²`` per wheel and node: steering a moving wheel.
+    """
+
+    track: float = 1.0
+    steer_accel: float = 1e-4
+    drive_accel: float = 1e-4
+    lateral: float = 1e-2
+
+
+#: IPOPT options tuned for warm-started receding-horizon use (see notes/ocp.md).
+IPOPT_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "print_level": 0,
+        "sb": "yes",
+        "tol": 1e-8,
+        "acceptable_tol": 1e-6,
+        "constr_viol_tol": 1e-9,
+        "max_iter": 200,
+        "mu_strategy": "adaptive",
+        "linear_solver": "mumps",
+        "warm_start_init_point": "yes",
+        "warm_start_bound_push": 1e-9,
+        "warm_start_bound_frac": 1e-9,
+        "warm_start_slack_bound_frac": 1e-9,
+        "warm_start_slack_bound_push": 1e-9,
+        "warm_start_mult_bound_push": 1e-9,
+        "bound_relax_factor": 0.0,
+    }
+)
+
+FATROP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {"print_level": 0, "tol": 1e-8, "max_iter": 200}
+)
+
+
+@dataclass(frozen=True)
+class OCPSpec:
+    """Frozen description of the optimal-control problem; :class:`OCP` builds it once.
+
+    Attributes
+    ----------
+    platform : Platform
+    horizon : int
+        Number of nodes N (setpoints planned), ≥ 1.
+    dt : float or None
+        Grid step, s; None = the platform's control period.
+    weights : Weights
+    solver : "ipopt" | "fatrop" | "sqpmethod"
+        IPOPT is the default and the reference.
+    options : mapping
+        Solver options overriding the defaults (IPOPT: ``IPOPT_DEFAULTS``).
+    parametrisation : "unit" | "spherical"
+        ICM direction as a unit 3-vector (default) or as (phi, theta).
+    lateral_accel : float or None
+        Hard bound on ``|v·steer_rate|`` per wheel, m/s²; None = only the cost term.
+    terminal : "none" | "steer_stop" | "rest"
+        ``steer_stop``: steering rates zero at the last node; ``rest``: also speeds zero.
+    jit : bool
+        Compile the NLP's functions with the C compiler (CasADi JIT).
+    """
+
+    platform: Platform
+    horizon: int = 20
+    dt: float | None = None
+    weights: Weights = field(default_factory=Weights)
+    solver: Solver = "ipopt"
+    options: Mapping[str, Any] = field(default_factory=dict)
+    parametrisation: Parametrisation = "unit"
+    lateral_accel: float | None = None
+    terminal: Terminal = "none"
+    jit: bool = False
+
+    def __post_init__(self) -> None:
+        if int(self.horizon) < 1:
+            raise ValueError(f"horizon must be ≥ 1, got {self.horizon}")
+        object.__setattr__(self, "horizon", int(self.horizon))
+        if self.dt is None:
+            object.__setattr__(self, "dt", self.platform.dt)
+        if not (self.dt is not None and self.dt > 0):
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        if self.solver not in ("ipopt", "fatrop", "sqpmethod"):
+            raise ValueError(f"unknown solver {self.solver!r}")
+        if self.parametrisation not in ("unit", "spherical"):
+            raise ValueError(f"unknown parametrisation {self.parametrisation!r}")
+        if self.terminal not in ("none", "steer_stop", "rest"):
+            raise ValueError(f"unknown terminal condition {self.terminal!r}")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    @property
+    def step(self) -> float:
+        """Grid step, s (``dt`` resolved)."""
+        assert self.dt is not None
+        return float(self.dt)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable summary (for a run file's ``meta``)."""
+        return {
+            "horizon": self.horizon,
+            "dt": self.step,
+            "weights": vars(self.weights).copy(),
+            "solver": self.solver,
+            "options": {k: v for k, v in self.options.items()},
+            "parametrisation": self.parametrisation,
+            "lateral_accel": self.lateral_accel,
+            "terminal": self.terminal,
+            "jit": self.jit,
+        }
+
+
+@dataclass(frozen=True)
+class Guess:
+    """Primal (and optionally dual) starting point for :meth:`OCP.solve`.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n_x,)
+        Stacked decision variables (the layout of :class:`OCP`).
+    lam_x, lam_g : ndarray or None
+        Multipliers of the bounds and constraints (warm start of the duals).
+    """
+
+    x: np.ndarray
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class OCPResult:
+    """One solve. A solver that does not converge returns this with ``success=False``.
+
+    Attributes
+    ----------
+    success : bool
+    status : str
+        Solver return status (IPOPT: ``"Solve_Succeeded"``, ``"Infeasible_Problem_Detected"``,
+        ``"Maximum_CpuTime_Exceeded"``, ...).
+    message : str
+    solve_ms : float
+        Wall time of the solver call, ms.
+    iterations : int
+    cost : float
+    steer, steer_rate, steer_accel : ndarray, shape (N, W)
+        rad, rad/s, rad/s² at nodes 0..N−1 (rates are finite differences on the grid).
+    speed, speed_rate : ndarray, shape (N, W)
+        Contact-point speed, m/s, and its rate, m/s².
+    rho : ndarray, shape (N,)
+        Signed magnitude of the scaled twist, m/s.
+    direction : ndarray, shape (N, 3)
+        Unit direction ``u`` of the scaled twist.
+    icm : ndarray, shape (N, 3)
+        ``(rho, phi, theta)`` with signed rho.
+    twist : ndarray, shape (N, 3)
+        ``(vx, vy, omega)`` of the plan.
+    guess : Guess
+        This solution as a starting point (shift it with :meth:`OCP.shift`).
+    """
+
+    success: bool
+    status: str
+    message: str
+    solve_ms: float
+    iterations: int
+    cost: float
+    steer: np.ndarray
+    steer_rate: np.ndarray
+    steer_accel: np.ndarray
+    speed: np.ndarray
+    speed_rate: np.ndarray
+    rho: np.ndarray
+    direction: np.ndarray
+    icm: np.ndarray
+    twist: np.ndarray
+    guess: Guess = field(repr=False)
+
+    def __repr__(self) -> str:
+        return (
+            f"OCPResult(success={self.success}, status={self.status!r}, "
+            f"solve_ms={self.solve_ms:.2f}, iterations={self.iterations}, cost={self.cost:.3g}, "
+            f"N={len(self.rho)})"
+        )
+
+
+class OCP:
+    """The NLP of an :class:`OCPSpec`, built once; :meth:`solve` per step.
+
+    Layout of the decision vector, stage by stage for k = 0..N−1: controls
+    ``[α (W), β (W), rho, dir (3 or 2)]`` then the state after the step
+    ``x_{k+1} = [s_k (W), r_k (W), v_k (W)]``. The initial state ``x_0`` (the measured previous
+    setpoint) is a parameter.
+    """
+
+    def __init__(self, spec: OCPSpec) -> None:
+        self.spec = spec
+        p = spec.platform
+        self.n_wheels = w = p.n_wheels
+        self.horizon = n = spec.horizon
+        self.nd = 3 if spec.parametrisation == "unit" else 2
+        self.nu = 2 * w + 1 + self.nd
+        self.nx = 3 * w
+        self.n_stage = self.nu + self.nx
+        t0 = time.perf_counter()
+        self._build()
+        self.build_s = time.perf_counter() - t0
+        del n
+
+    # ------------------------------------------------------------------ build
+    def _direction(self, d: Any) -> Any:
+        if self.spec.parametrisation == "unit":
+            return d
+        phi, theta = d[0], d[1]
+        return ca.vertcat(ca.cos(theta) * ca.cos(phi), ca.cos(theta) * ca.sin(phi), ca.sin(theta))
+
+    def _build(self) -> None:
+        spec, p = self.spec, self.spec.platform
+        lim = p.limits
+        w, n, dt = self.n_wheels, self.horizon, spec.step
+        wts = spec.weights
+        dmax = p.d_max
+        rr = p.radii * p.comp_factors  # m per steering rad: contact-point equivalent of comp
+        offs = p.offsets
+
+        x0 = ca.SX.sym("x0", self.nx)
+        cmd = ca.SX.sym("cmd", 3, n)  # scaled command twist per node
+        params = ca.vertcat(x0, ca.vec(cmd))
+
+        xs: list[Any] = []
+        lbx: list[float] = []
+        ubx: list[float] = []
+        gs: list[Any] = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        eq: list[bool] = []
+        cost = 0
+        ng_stage: list[int] = []
+
+        big = 1e3
+        dir_lb = [-1.5] * 3 if self.nd == 3 else [-big, -big]
+        dir_ub = [1.5] * 3 if self.nd == 3 else [big, big]
+        rho_max = 2.0 * math.sqrt(
+            (lim.max_translation or lim.drive_speed * 2) ** 2
+            + ((lim.max_rotation or 1e3) * dmax) ** 2
+        )
+
+        def add_g(expr: Any, lo: Any, hi: Any, is_eq: bool) -> int:
+            m = expr.numel()
+            gs.append(expr)
+            lbg.extend(np.broadcast_to(lo, (m,)).tolist())
+            ubg.extend(np.broadcast_to(hi, (m,)).tolist())
+            eq.extend([is_eq] * m)
+            return m
+
+        xk = x0
+        for k in range(n):
+            alpha = ca.SX.sym(f"alpha_{k}", w)
+            beta = ca.SX.sym(f"beta_{k}", w)
+            rho = ca.SX.sym(f"rho_{k}")
+            dvar = ca.SX.sym(f"dir_{k}", self.nd)
+            uk = ca.vertcat(alpha, beta, rho, dvar)
+            xs.append(uk)
+            lbx += [-1.0] * (2 * w) + [-rho_max] + dir_lb
+            ubx += [1.0] * (2 * w) + [rho_max] + dir_ub
+
+            s_prev, r_prev, v_prev = xk[:w], xk[w : 2 * w], xk[2 * w :]
+            r_k = r_prev + dt * lim.steer_accel * alpha
+            s_k = s_prev + dt * r_k
+            v_k = v_prev + dt * lim.drive_accel * beta
+            xnext = ca.SX.sym(f"x_{k + 1}", self.nx)
+            # dynamics (gap-closing) first, then the path constraints of this stage
+            add_g(xnext - ca.vertcat(s_k, r_k, v_k), 0.0, 0.0, True)
+            m = 0
+            u = self._direction(dvar)
+            tw_dir = unscaled_twist(u, dmax)  # (vx, vy, omega) of the unit direction
+            ax, ay = axis_velocities(p, tw_dir)
+            m += add_g(ax * ca.sin(s_k) - ay * ca.cos(s_k), 0.0, 0.0, True)
+            speed = rho * (ax * ca.cos(s_k) + ay * ca.sin(s_k) + tw_dir[2] * ca.DM(offs))
+            m += add_g(v_k - speed, 0.0, 0.0, True)
+            if self.nd == 3:
+                m += add_g(ca.sumsqr(dvar), 1.0, 1.0, True)
+            m += add_g(v_k + ca.DM(rr) * r_k, -lim.drive_speed, lim.drive_speed, False)
+            if spec.lateral_accel is not None:
+                m += add_g(v_k * r_k, -spec.lateral_accel, spec.lateral_accel, False)
+            if lim.max_translation is not None:
+                m += add_g(
+                    rho * rho * (u[0] * u[0] + u[1] * u[1]), -ca.inf, lim.max_translation**2, False
+                )
+            if lim.max_rotation is not None:
+                m += add_g(rho * u[2], -lim.max_rotation * dmax, lim.max_rotation * dmax, False)
+            ng_stage.append(m)
+
+            tstar = rho * u
+            err = tstar - cmd[:, k]
+            cost += wts.track * ca.sumsqr(err) / lim.drive_speed**2
+            cost += wts.steer_accel * ca.sumsqr(alpha) + wts.drive_accel * ca.sumsqr(beta)
+            cost += wts.lateral * ca.sumsqr(v_k * r_k) / lim.drive_accel**2
+
+            xs.append(xnext)
+            sb = 1e4  # steering angle itself is unbounded (continuous); keep finite for fatrop
+            lbx += [-sb] * w + [-lim.steer_rate] * w + [-lim.drive_speed] * w
+            ubx += [sb] * w + [lim.steer_rate] * w + [lim.drive_speed] * w
+            xk = xnext
+
+        m = 0
+        if spec.terminal in ("steer_stop", "rest"):
+            m += add_g(xk[w : 2 * w], 0.0, 0.0, True)
+        if spec.terminal == "rest":
+            m += add_g(xk[2 * w :], 0.0, 0.0, True)
+        ng_stage.append(m)
+
+        x = ca.vertcat(*xs)
+        g = ca.vertcat(*gs) if gs else ca.SX(0, 1)
+        nlp = {"x": x, "p": params, "f": cost, "g": g}
+        self._lbx = np.array(lbx)
+        self._ubx = np.array(ubx)
+        self._lbg = np.array(lbg)
+        self._ubg = np.array(ubg)
+        self.n_x = x.numel()
+        self.n_g = g.numel()
+
+        opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False}
+        if spec.jit:
+            opts.update(
+                {
+                    "jit": True,
+                    "compiler": "shell",
+                    "jit_options": {"flags": ["-O2"], "verbose": False},
+                }
+            )
+        if spec.solver == "ipopt":
+            opts["ipopt"] = {**IPOPT_DEFAULTS, **spec.options}
+        elif spec.solver == "fatrop":
+            nxs = [0] + [self.nx] * n
+            nus = [self.nu] * n + [0]
+            opts.update(
+                {
+                    "structure_detection": "manual",
+                    "N": n,
+                    "nx": nxs,
+                    "nu": nus,
+                    "ng": ng_stage,
+                    "equality": eq,
+                    "fatrop": {**FATROP_DEFAULTS, **spec.options},
+                }
+            )
+        else:
+            sqp = {
+                "qpsol": "qrqp",
+                "qpsol_options": {
+                    "print_iter": False,
+                    "print_header": False,
+                    "error_on_fail": False,
+                },
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "max_iter": 50,
+                "tol_du": 1e-8,
+                "tol_pr": 1e-9,
+            }
+            sqp.update(spec.options)
+            opts.update(sqp)
+        self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+        # Index arrays into the decision vector.
+        base = np.arange(n) * self.n_stage
+        self._i_alpha = base[:, None] + np.arange(w)
+        self._i_beta = base[:, None] + w + np.arange(w)
+        self._i_rho = base + 2 * w
+        self._i_dir = base[:, None] + 2 * w + 1 + np.arange(self.nd)
+        xb = base + self.nu
+        self._i_s = xb[:, None] + np.arange(w)
+        self._i_r = xb[:, None] + w + np.arange(w)
+        self._i_v = xb[:, None] + 2 * w + np.arange(w)
+
+    # ------------------------------------------------------------------ guesses
+    def params(self, state: WheelState, commands: np.ndarray) -> np.ndarray:
+        """Parameter vector from the measured state and the command twists (N, 3)."""
+        c = np.asarray(commands, dtype=float).reshape(self.horizon, 3)
+        cs = c.copy()
+        cs[:, 2] *= self.spec.platform.d_max
+        x0 = np.concatenate([state.steer, state.steer_rate, state.speed])
+        return np.concatenate([x0, cs.reshape(-1)])
+
+    def guess_from_command(self, state: WheelState, commands: np.ndarray) -> Guess:
+        """A cold-start guess: the wheels toward the setpoints of each node's command.
+
+        Breaks the saddle at rest (where the cost has zero gradient in the ICM direction) by
+        pointing the direction at the commanded one, on the sign (branch) that keeps the wheels
+        nearest their measured angles.
+        """
+        p = self.spec.platform
+        lim = p.limits
+        w, n, dt = self.n_wheels, self.horizon, self.spec.step
+        c = np.asarray(commands, dtype=float).reshape(n, 3)
+        x = np.zeros(self.n_x)
+        s_prev = np.asarray(state.steer, float).copy()
+        v_prev = np.asarray(state.speed, float).copy()
+        r_prev = np.asarray(state.steer_rate, float).copy()
+        u_prev = _direction_of_wheels(p, s_prev)
+        for k in range(n):
+            tstar = c[k].copy()
+            tstar[2] *= p.d_max
+            mag = float(np.linalg.norm(tstar))
+            if mag > 1e-9:
+                u = tstar / mag
+                icm = np.array([1.0, math.atan2(u[1], u[0]), math.asin(np.clip(u[2], -1, 1))])
+                steer_t, _ = wheel_setpoints(p, icm, s_prev)
+                s0 = _unbranched(p, u)
+                flips = np.round((steer_t - s0) / np.pi).astype(int) % 2
+                sign = -1.0 if flips.sum() * 2 > w else 1.0
+                u = sign * u
+                rho_t = sign * mag
+            else:
+                u = u_prev
+                rho_t = 0.0
+            # Move the wheels toward the target at the steering limits (rough, not feasible).
+            s_t = _branch_nearest(p, u, s_prev)
+            step = np.clip(s_t - s_prev, -lim.steer_rate * dt, lim.steer_rate * dt)
+            s_k = s_prev + step
+            r_k = step / dt
+            rho_k = rho_t
+            v_k = rho_k * _speed_factor(p, u, s_k)
+            v_k = np.clip(v_k, v_prev - lim.drive_accel * dt, v_prev + lim.drive_accel * dt)
+            alpha = np.clip((r_k - r_prev) / (dt * lim.steer_accel), -1, 1)
+            beta = np.clip((v_k - v_prev) / (dt * lim.drive_accel), -1, 1)
+            x[self._i_alpha[k]] = alpha
+            x[self._i_beta[k]] = beta
+            x[self._i_rho[k]] = rho_k
+            x[self._i_dir[k]] = self._dir_vars(u)
+            x[self._i_s[k]] = s_k
+            x[self._i_r[k]] = r_k
+            x[self._i_v[k]] = v_k
+            s_prev, r_prev, v_prev, u_prev = s_k, r_k, v_k, u
+        return Guess(x)
+
+    def _dir_vars(self, u: np.ndarray) -> np.ndarray:
+        if self.nd == 3:
+            return u
+        return np.array([math.atan2(u[1], u[0]), math.asin(float(np.clip(u[2], -1, 1)))])
+
+    def shift(self, guess: Guess, steps: int = 1) -> Guess:
+        """The guess advanced by ``steps`` nodes, the last node repeated (receding horizon)."""
+        if steps <= 0:
+            return guess
+        ns = self.n_stage
+        k = min(steps, self.horizon)
+
+        def sh(v: np.ndarray | None) -> np.ndarray | None:
+            if v is None:
+                return None
+            out = np.empty_like(v)
+            out[: len(v) - k * ns] = v[k * ns :]
+            tail = v[len(v) - ns :]
+            for j in range(k):
+                out[len(v) - (j + 1) * ns : len(v) - j * ns] = tail
+            return out
+
+        x = sh(guess.x)
+        assert x is not None
+        # The repeated last stage holds its steering: zero acceleration there.
+        lam_g = guess.lam_g
+        if lam_g is not None and len(lam_g) != self.n_g:
+            lam_g = None
+        lam_g_s = self._shift_g(lam_g, k) if lam_g is not None else None
+        return Guess(x, sh(guess.lam_x), lam_g_s)
+
+    def _shift_g(self, lam: np.ndarray, k: int) -> np.ndarray:
+        per = (self.n_g - self._ng_terminal) // self.horizon
+        body = lam[: self.horizon * per]
+        out = np.empty_like(lam)
+        out[: (self.horizon - k) * per] = body[k * per :]
+        for j in range(self.horizon - k, self.horizon):
+            out[j * per : (j + 1) * per] = body[(self.horizon - 1) * per :]
+        out[self.horizon * per :] = lam[self.horizon * per :]
+        return out
+
+    @property
+    def _ng_terminal(self) -> int:
+        w = self.n_wheels
+        return {"none": 0, "steer_stop": w, "rest": 2 * w}[self.spec.terminal]
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        state: WheelState,
+        commands: np.ndarray,
+        guess: Guess | None = None,
+        *,
+        max_ms: float | None = None,
+    ) -> OCPResult:
+        """Solve from the measured ``state`` for the command twists ``commands`` (N, 3).
+
+        ``guess`` = None uses :meth:`guess_from_command`. ``max_ms`` is not enforced here (the
+        caller measures ``solve_ms``); it is kept for solvers with a wall-time option.
+        """
+        del max_ms
+        if guess is None:
+            guess = self.guess_from_command(state, commands)
+        args: dict[str, Any] = {
+            "x0": guess.x,
+            "p": self.params(state, commands),
+            "lbx": self._lbx,
+            "ubx": self._ubx,
+            "lbg": self._lbg,
+            "ubg": self._ubg,
+        }
+        if guess.lam_x is not None:
+            args["lam_x0"] = guess.lam_x
+        if guess.lam_g is not None:
+            args["lam_g0"] = guess.lam_g
+        t0 = time.perf_counter()
+        try:
+            sol = self.solver(**args)
+            stats = self.solver.stats()
+            ok = bool(stats.get("success", False))
+            status = str(stats.get("return_status", "unknown"))
+            message = ""
+        except RuntimeError as exc:  # a plugin that raises despite error_on_fail=False
+            sol = None
+            stats = {}
+            ok = False
+            status = "Exception"
+            message = str(exc).splitlines()[0] if str(exc) else "solver raised"
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        if sol is None:
+            xv = guess.x
+            lam_x = lam_g = None
+            cost = math.nan
+        else:
+            xv = np.asarray(sol["x"]).ravel()
+            lam_x = np.asarray(sol["lam_x"]).ravel()
+            lam_g = np.asarray(sol["lam_g"]).ravel()
+            cost = float(sol["f"])
+            if not np.all(np.isfinite(xv)):
+                ok = False
+                status = status + " (non-finite)"
+        return self._result(xv, lam_x, lam_g, state, ok, status, message, solve_ms, stats, cost)
+
+    def _result(
+        self,
+        xv: np.ndarray,
+        lam_x: np.ndarray | None,
+        lam_g: np.ndarray | None,
+        state: WheelState,
+        ok: bool,
+        status: str,
+        message: str,
+        solve_ms: float,
+        stats: Mapping[str, Any],
+        cost: float,
+    ) -> OCPResult:
+        p = self.spec.platform
+        dt = self.spec.step
+        steer = xv[self._i_s]
+        rate = xv[self._i_r]
+        speed = xv[self._i_v]
+        prev_r = np.vstack([np.asarray(state.steer_rate, float)[None], rate[:-1]])
+        prev_v = np.vstack([np.asarray(state.speed, float)[None], speed[:-1]])
+        accel = (rate - prev_r) / dt
+        vrate = (speed - prev_v) / dt
+        rho = xv[self._i_rho]
+        dv = xv[self._i_dir]
+        if self.nd == 3:
+            u = dv / np.maximum(np.linalg.norm(dv, axis=1, keepdims=True), 1e-300)
+        else:
+            phi, theta = dv[:, 0], dv[:, 1]
+            u = np.stack(
+                [np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], axis=1
+            )
+        icm = np.stack([rho, np.arctan2(u[:, 1], u[:, 0]), np.arcsin(np.clip(u[:, 2], -1, 1))], 1)
+        twist = icm_to_twist(icm, p.d_max)
+        iters = int(stats.get("iter_count", -1)) if stats else -1
+        return OCPResult(
+            success=ok,
+            status=status,
+            message=message or status,
+            solve_ms=solve_ms,
+            iterations=iters,
+            cost=cost,
+            steer=steer,
+            steer_rate=rate,
+            steer_accel=accel,
+            speed=speed,
+            speed_rate=vrate,
+            rho=rho,
+            direction=u,
+            icm=icm,
+            twist=twist,
+            guess=Guess(xv.copy(), lam_x, lam_g),
+        )
+
+    def __repr__(self) -> str:
+        s = self.spec
+        return (
+            f"OCP(solver={s.solver!r}, horizon={s.horizon}, dt={s.step:g}, "
+            f"parametrisation={s.parametrisation!r}, n_x={self.n_x}, n_g={self.n_g})"
+        )
+
+
+# ---------------------------------------------------------------------- numpy helpers
+def _axis_dir(platform: Platform, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tw = np.array([u[0], u[1], u[2] / platform.d_max])
+    return axis_velocities(platform, tw)
+
+
+def _unbranched(platform: Platform, u: np.ndarray) -> np.ndarray:
+    ax, ay = _axis_dir(platform, u)
+    return np.arctan2(ay, ax)
+
+
+def _branch_nearest(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
+    ax, ay = _axis_dir(platform, u)
+    s0 = np.arctan2(ay, ax)
+    k = np.floor((steer - s0) / np.pi + 0.5)
+    moving = np.hypot(ax, ay) > 1e-9
+    return np.where(moving, s0 + np.pi * k, steer)
+
+
+def _speed_factor(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
+    ax, ay = _axis_dir(platform, u)
+    return ax * np.cos(steer) + ay * np.sin(steer) + u[2] / platform.d_max * platform.offsets
+
+
+def _direction_of_wheels(platform: Platform, steer: np.ndarray) -> np.ndarray:
+    """Unit scaled-twist direction best agreeing with the wheel angles (least squares).
+
+    The lateral constraint ``ax sin s − ay cos s = 0`` is linear in the direction twist; its
+    null vector (smallest singular vector) is the direction. Used to seed a guess at rest.
+    """
+    xy = platform.axes
+    s = np.asarray(steer, float)
+    sn, cs = np.sin(s), np.cos(s)
+    # ax = ux − y·uz/dmax, ay = uy + x·uz/dmax  (u scaled)
+    dm = platform.d_max
+    a = np.stack([sn, -cs, (-xy[:, 1] * sn - xy[:, 0] * cs) / dm], axis=1)
+    _, _, vt = np.linalg.svd(a)
+    u = vt[-1]
+    # Sign: rolling forward for the first wheel.
+    ax, ay = _axis_dir(platform, u)
+    if ax[0] * cs[0] + ay[0] * sn[0] < 0:
+        u = -u
+    return u / np.linalg.norm(u)
