@@ -17,8 +17,9 @@ from icmplan import Limits, Platform, Wheel
 #: Limits for generated platforms; the kinematics tests never reach them.
 TEST_LIMITS = Limits(steer_rate=10.0, steer_accel=40.0, drive_speed=1.0, drive_accel=2.0)
 
-#: Smallest distance between two generated steering axes, m.
-MIN_AXIS_SEPARATION = 0.05
+#: Smallest distance between two generated steering axes, m: more than twice the largest
+#: generated offset, so no two contact points meet (which would make a 2-wheel base singular).
+MIN_AXIS_SEPARATION = 0.12
 
 
 def make_platform(
@@ -53,13 +54,13 @@ def _separated(xy: np.ndarray) -> bool:
 def random_platform(
     rng: np.random.Generator, n_wheels: int | None = None, max_offset: float = 0.05
 ) -> Platform:
-    """A platform of 2–6 wheels at random positions within 0.6 m of the origin.
+    """A platform of 2–6 wheels, steering axes in the square |x|, |y| ≤ 0.7 m.
 
     Offsets uniform in [0, max_offset], radii in [0.03, 0.15] m, couplings in [−1, 1].
     """
     n = int(rng.integers(2, 7)) if n_wheels is None else n_wheels
     while True:
-        xy = rng.uniform(-0.6, 0.6, size=(n, 2))
+        xy = rng.uniform(-0.7, 0.7, size=(n, 2))
         if _separated(xy):
             break
     return make_platform(
@@ -70,7 +71,7 @@ def random_platform(
     )
 
 
-_coord = st.floats(-0.6, 0.6, allow_nan=False)
+_coord = st.floats(-0.7, 0.7)
 
 
 @st.composite
