@@ -110,13 +110,11 @@ class WheelModules:
         )
 
         # Feed-forward: the setpoint's own rate. What remains is the lag behind the previous
-        # setpoint, closed at an approach rate u = m·a·dt from which braking by a·dt per period
-        # stops within the lag (a·dt²·m(m+1)/2 ≤ |lag|, about sqrt(2·a·|lag|) for a large lag),
-        # and at most the whole lag in one period.
+        # setpoint, closed at the largest approach rate from which braking by a·dt per period
+        # still stops within the lag (the discrete form of sqrt(2·a·|lag|); see _braking_rate).
         ff = (target - self.last_steer_setpoint) / dt
         lag = self.last_steer_setpoint - s
-        m = 0.5 * (np.sqrt(1.0 + 8.0 * np.abs(lag) / (amax * dt * dt)) - 1.0)
-        approach = np.minimum(m * dv, np.abs(lag) / dt)
+        approach = _braking_rate(np.abs(lag), amax, dt)
         want = ff + np.sign(lag) * approach
         want = np.clip(want, r - dv, r + dv)
         want = np.clip(want, -vmax, vmax)
@@ -134,6 +132,22 @@ class WheelModules:
         self.speed_rate = (new_speed - v) / dt
         self.speed = new_speed
         self.last_steer_setpoint = target.copy()
+
+
+def _braking_rate(distance: np.ndarray, accel: float, dt: float) -> np.ndarray:
+    """Largest rate for this period from which a stop within ``distance`` (≥ 0) is possible.
+
+    With rates held over periods of ``dt`` and changed by at most ``accel·dt`` per period, the
+    shortest stop from ``m·accel·dt`` covers ``accel·dt²·((K+1)·m − K(K+1)/2)``, ``K =
+    ceil(m) − 1`` (this period included). Solved for m: with ``E = distance/(accel·dt²)`` and
+    ``K = floor((sqrt(1 + 8E) − 1)/2)``, ``m = min(K + 1, E/(K + 1) + K/2)``. About
+    ``sqrt(2·accel·distance)`` for a long distance; ``distance/dt`` (landing) for a short one.
+    Following it never overshoots: the cap one period later is at least this rate − accel·dt.
+    """
+    e = distance / (accel * dt * dt)
+    k = np.floor(0.5 * (np.sqrt(1.0 + 8.0 * e) - 1.0))
+    m = np.minimum(k + 1.0, e / (k + 1.0) + 0.5 * k)
+    return m * accel * dt
 
 
 def safe_stop(platform: Platform, state: WheelState, icm: np.ndarray | None = None) -> Setpoint:
