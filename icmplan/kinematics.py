@@ -331,16 +331,23 @@ def drive_command(platform: Platform, speed: Any, steer_rate: Any) -> Any:
 def setpoint_jacobian(platform: Platform) -> ca.Function:
     """CasADi function ``(icm[3], steer[W]) -> (ds_dicm[W×3], dv_dicm[W×3])``, paper eq. 25.
 
-    ``ds_dicm`` is the Jacobian of ``atan2(ay, ax)``, the same for both branches; ``dv_dicm`` is
-    that of the speed at the given (fixed) branch ``steer``. The term ``∂v/∂s · ṡ`` vanishes
-    because ``∂v/∂s = v_axis·(−sin s, cos s) = 0`` on the constraint. Built by automatic
-    differentiation of :func:`wheel_setpoints`'s formulas.
+    ``ds_dicm`` is the Jacobian of the steering direction, the same for both branches;
+    ``dv_dicm`` is that of the speed at the given (fixed) branch ``steer``. The term
+    ``∂v/∂s · ṡ`` vanishes because ``∂v/∂s = v_axis·(−sin s, cos s) = 0`` on the constraint.
+    Built by automatic differentiation of :func:`wheel_setpoints`'s formulas.
+
+    The direction is taken from the axis velocity per unit rho, ``atan2(b, a)`` of eq. 19: it
+    depends on (phi, theta) only, so ``ds_dicm`` has a zero rho column and stays finite at
+    rho = 0 (a start from standstill), where ``atan2(rho·b, rho·a)`` would differentiate to
+    0/0. Where the ICM lies on a wheel's steering axis (a = b = 0) its row is meaningless
+    (NaN, or huge from rounding); :func:`wheel_rates` returns NaN there.
     """
     icm = ca.SX.sym("icm", 3)
     steer = ca.SX.sym("steer", platform.n_wheels)
     twist = icm_to_twist(icm, platform.d_max)
     ax, ay = axis_velocities(platform, twist)
-    s0 = ca.atan2(ay, ax)
+    a, b = axis_velocities(platform, icm_to_twist(ca.vertcat(1.0, icm[1], icm[2]), platform.d_max))
+    s0 = ca.atan2(b, a)
     d = platform.offsets
     speed = ax * ca.cos(steer) + ay * ca.sin(steer) + twist[2] * ca.DM(d)
     return ca.Function(
@@ -366,11 +373,17 @@ def wheel_rates(
     Returns
     -------
     steer_rate : ndarray, shape (W,), rad/s
+        Finite at standstill (rho = 0); NaN for a wheel whose steering axis holds the ICM,
+        where the direction is undefined.
     speed_rate : ndarray, shape (W,), m/s²
     """
     ds, dv = setpoint_jacobian(platform)(icm, steer)
     q = np.asarray(icm_rate, dtype=float).reshape(3)
-    return np.asarray(ds).dot(q), np.asarray(dv).dot(q)
+    i = np.asarray(icm, dtype=float).reshape(3)
+    # Axis speed per unit rho: zero (up to rounding) where the ICM is on the steering axis.
+    _, unit_speed = steering_directions(platform, np.array([1.0, i[1], i[2]]))
+    steer_rate = np.where(unit_speed > SINGULAR_SPEED, np.asarray(ds).dot(q), np.nan)
+    return steer_rate, np.asarray(dv).dot(q)
 
 
 # --------------------------------------------------------------------------- inverse

@@ -522,6 +522,34 @@ def test_wheel_rates_pure_translation_hand_values() -> None:
     )
 
 
+def test_wheel_rates_from_standstill_are_finite() -> None:
+    """At rho = 0 the direction of each wheel still follows (phi, theta): starting to roll along
+    phi = 0.4 at rho_dot = 0.2 with phi_dot = 0.3 turns every wheel at 0.3 rad/s and speeds it
+    up at cos(phi − s)·rho_dot = 0.2 m/s² (s = phi). The same as the limit rho -> 0+."""
+    icm = np.array([0.0, 0.4, 0.0])
+    steer = np.full(4, 0.4)
+    s_rate, v_rate = wheel_rates(COB, icm, [0.2, 0.3, 0.0], steer)
+    np.testing.assert_allclose(s_rate, 0.3, atol=1e-12)
+    np.testing.assert_allclose(v_rate, 0.2, atol=1e-12)
+    s_small, v_small = wheel_rates(COB, [1e-9, 0.4, 0.0], [0.2, 0.3, 0.0], steer)
+    np.testing.assert_allclose(s_rate, s_small, atol=1e-12)
+    np.testing.assert_allclose(v_rate, v_small, atol=1e-12)
+    # with theta moving too, still finite (the rho column of ds/dicm is zero)
+    ds, _ = setpoint_jacobian(COB)(icm, steer)
+    assert np.all(np.isfinite(np.asarray(ds))) and np.all(np.asarray(ds)[:, 0] == 0.0)
+
+
+def test_wheel_rates_undefined_on_a_steering_axis() -> None:
+    """ICM on the fl steering axis: that wheel's direction, hence its rate, is undefined (NaN,
+    documented); the other wheels' rates are finite."""
+    x, y = COB.axes[0]
+    icm = twist_to_icm(np.array([0.5 * y, -0.5 * x, 0.5]), COB.d_max)
+    steer, _ = wheel_setpoints(COB, icm, np.zeros(4))
+    s_rate, v_rate = wheel_rates(COB, icm, [0.0, 0.1, 0.1], steer)
+    assert np.isnan(s_rate[0]) and np.all(np.isfinite(s_rate[1:]))
+    assert np.all(np.isfinite(v_rate))
+
+
 # --------------------------------------------------------------------------- numpy == CasADi
 @settings(max_examples=25, deadline=None)
 @given(platforms(), twists(), st.data())
