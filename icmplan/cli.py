@@ -1,0 +1,164 @@
+"""The ``icmplan`` command line (SPEC §6).
+
+Exit status 0 on success, 2 on bad input with a one-line message naming the file, line or key.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from icmplan.errors import InputError
+
+__all__ = ["main"]
+
+#: SPEC §6 names first, then the further baselines (Care-O-bot 3's own, the FRC greedy generator).
+CONTROLLERS = ("mpc", "pid", "cartesian", "spherical", "raw", "cob", "greedy")
+
+
+class Progress:
+    """A one-line progress bar on stderr, drawn only after ``delay`` s and only on a terminal."""
+
+    def __init__(self, label: str, delay: float = 1.5, stream: Any = None) -> None:
+        self.label = label
+        self.delay = delay
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = time.perf_counter()
+        self.drawn = False
+        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def __call__(self, k: int, n: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.start
+        if elapsed < self.delay and not self.drawn:
+            return
+        if k < n - 1 and k % 10:
+            return
+        frac = (k + 1) / max(n, 1)
+        width = 30
+        bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
+        eta = elapsed / frac - elapsed if frac > 0 else 0.0
+        self.stream.write(f"\r{self.label} [{bar}] {100 * frac:5.1f}%  eta {eta:5.1f} s")
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _add_platform(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--platform",
+        default="care-o-bot-3",
+        help="preset name (care-o-bot-3) or a platform TOML file (default: %(default)s)",
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="icmplan",
+        description="Wheel coordination on the spherical ICM: simulate, plan, compare, benchmark.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("sim", help="closed-loop simulation of one controller on a scenario")
+    sim.add_argument("scenario", help="problems/*.toml or a CSV file with header t,vx,vy,omega")
+    sim.add_argument("--controller", choices=CONTROLLERS, default="mpc")
+    _add_platform(sim)
+    sim.add_argument(
+        "--smooth",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Ruckig jerk-limited smoothing of the wheel setpoints (default: on)",
+    )
+    sim.add_argument("--out", type=Path, help="run file to write (.npz)")
+    sim.add_argument("--json", type=Path, help="summary to write (.json)")
+    sim.add_argument(
+        "--reference", type=Path, help="a plan (.npz from 'icmplan plan') for the MPC to follow"
+    )
+    sim.set_defaults(func=_cmd_sim)
+    return parser
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from icmplan.controllers import make_controller
+    from icmplan.platform import load_platform
+    from icmplan.runfile import check_writable, format_summary, summarize, write_summary_json
+    from icmplan.scenario import load_scenario
+    from icmplan.sim import simulate
+
+    platform = load_platform(args.platform)
+    scenario = load_scenario(args.scenario)
+    if scenario.is_pose_task:
+        raise InputError(
+            f"{args.scenario}: a [poses] task has no commands to simulate; "
+            "plan it with 'icmplan plan' and run the plan with 'icmplan sim --reference'"
+        )
+    for path in (args.out, args.json):
+        if path is not None:
+            check_writable(path)
+    _, commands = scenario.sample(platform.dt)
+    preview = None
+    if args.reference is not None:
+        from icmplan.runfile import load_run
+
+        if args.controller != "mpc":
+            raise InputError("--reference: only the mpc controller follows a plan")
+        plan = load_run(args.reference)
+        commands = np.asarray(plan.twist)
+        preview = commands
+    controller = make_controller(args.controller, platform)
+    smoother = None
+    if args.smooth:
+        from icmplan.smoothing import RuckigSmoother
+
+        smoother = RuckigSmoother(platform)
+    progress = Progress(f"sim {scenario.name} [{args.controller}]")
+    try:
+        run = simulate(
+            platform,
+            commands,
+            controller,
+            initial_steer=scenario.initial_steer,
+            smoother=smoother,
+            scenario=scenario.name,
+            preview=preview,
+            progress=progress,
+        )
+    finally:
+        progress.close()
+    summary = summarize(run)
+    if args.out is not None:
+        run.save(args.out)
+    if args.json is not None:
+        write_summary_json(summary, args.json)
+    print(format_summary([(args.controller, summary)]))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``icmplan`` command."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except InputError as exc:
+        print(f"icmplan: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("icmplan: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
