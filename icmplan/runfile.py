@@ -435,28 +435,29 @@ def write_summary_json(summary: Mapping[str, Any], path: str | Path) -> None:
     _atomic_write(path, write)
 
 
-# (key, label, unit) rows of the text table; ratios are printed beside their peaks.
+# (key, unit) rows of the text table, labelled by their JSON keys so the two read alike;
+# ratios are printed beside their peaks.
 _TABLE = (
-    ("duration", "duration", "s"),
-    ("peak_steer_rate", "peak steer rate", "rad/s"),
-    ("peak_steer_accel", "peak steer accel", "rad/s²"),
-    ("peak_wheel_speed", "peak wheel speed", "m/s"),
-    ("peak_wheel_accel", "peak wheel accel", "m/s²"),
-    ("violations", "violations", "samples"),
-    ("violations_steer_rate", "  steer rate", "samples"),
-    ("violations_steer_accel", "  steer accel", "samples"),
-    ("violations_wheel_speed", "  wheel speed", "samples"),
-    ("violations_wheel_accel", "  wheel accel", "samples"),
-    ("tracking_rms", "tracking rms", "m/s"),
-    ("slip_rms", "slip rms", "m/s"),
-    ("slip_max", "slip max", "m/s"),
-    ("flips", "flips", ""),
-    ("steer_travel", "steer travel", "rad"),
-    ("fallback_fraction", "fallback fraction", ""),
-    ("solve_ms_p50", "solve p50", "ms"),
-    ("solve_ms_p99", "solve p99", "ms"),
-    ("nan_steps", "NaN steps", ""),
-    ("scaled_steps", "scaled steps", ""),
+    ("duration", "s"),
+    ("peak_steer_rate", "rad/s"),
+    ("peak_steer_accel", "rad/s²"),
+    ("peak_wheel_speed", "m/s"),
+    ("peak_wheel_accel", "m/s²"),
+    ("violations", "samples"),
+    ("violations_steer_rate", "samples"),
+    ("violations_steer_accel", "samples"),
+    ("violations_wheel_speed", "samples"),
+    ("violations_wheel_accel", "samples"),
+    ("tracking_rms", "m/s"),
+    ("slip_rms", "m/s"),
+    ("slip_max", "m/s"),
+    ("flips", ""),
+    ("steer_travel", "rad"),
+    ("fallback_fraction", ""),
+    ("solve_ms_p50", "ms"),
+    ("solve_ms_p99", "ms"),
+    ("nan_steps", ""),
+    ("scaled_steps", ""),
 )
 
 
@@ -484,7 +485,7 @@ def format_summary(
     ----------
     summary : dict, or list of (name, dict)
         One column per named summary (a bare dict is one column named by its ``controller``).
-        Peaks carry their limit ratio in brackets, ``0.42 (4.2% lim)``; keys missing from a
+        Peaks carry their ratio to the limit in brackets, ``4.2 (42%)``; keys missing from a
         summary print as ``-``.
     """
     if isinstance(summary, Mapping):
@@ -492,7 +493,7 @@ def format_summary(
     else:
         columns = [(str(name), s) for name, s in summary]
     rows: list[tuple[str, list[str]]] = []
-    for key, label, unit in _TABLE:
+    for key, unit in _TABLE:
         if not any(key in s for _, s in columns):
             continue
         cells = []
@@ -505,7 +506,7 @@ def format_summary(
             if ratio is not None:
                 cell += f" ({100.0 * float(ratio):.0f}%)"
             cells.append(cell)
-        rows.append((f"{label} [{unit}]" if unit else label, cells))
+        rows.append((f"{key} [{unit}]" if unit else key, cells))
     head = ["", *[name for name, _ in columns]]
     widths = [max(len(head[0]), *(len(r[0]) for r in rows))] if rows else [len(head[0])]
     for j in range(len(columns)):

@@ -294,8 +294,8 @@ def test_format_summary_is_an_aligned_table_with_one_column_per_controller() -> 
     lines = text.splitlines()
     header = next(line for line in lines if "raw" in line)
     assert header.index("raw") < header.index("spherical")
-    assert any("peak steer rate" in line and "12.35" in line for line in lines)
+    assert any("peak_steer_rate" in line and "12.35" in line for line in lines)
     body = lines[lines.index(header) :]
     assert len({len(line) for line in body}) == 1  # every row as wide as the header
     one = format_summary(a)
-    assert "tracking rms" in one and "violations" in one
+    assert "tracking_rms [m/s]" in one and "violations" in one
