@@ -202,6 +202,18 @@ def test_pid_holds_undefined_angles() -> None:
     assert out[-1, 2] == pytest.approx(math.pi / 2, abs=1e-3)
 
 
+def test_pid_does_not_steer_on_noise_around_a_zero_command() -> None:
+    rng = np.random.default_rng(7)
+    cmd = rng.normal(0.0, [0.003, 0.003, 0.01], (400, 3))
+    s = summarize(simulate(COB, cmd, make_controller("pid", COB)))
+    assert s["peak_steer_rate"] < 1.0 and s["violations"] == 0
+    # The paper's spherical filter follows the angles of the noise (hold_speed 1e-6) ...
+    assert summarize(simulate(COB, cmd, make_controller("spherical", COB)))["violations"] > 0
+    # ... unless told to hold them below 2 cm/s.
+    held = make_controller("spherical", COB, hold_speed=0.02)
+    assert summarize(simulate(COB, cmd, held))["peak_steer_rate"] < 1.0
+
+
 def test_pid_rate_limit_is_the_anti_windup() -> None:
     gains = PIDGains.critically_damped(10.0, rate_limit=1.0)
     ctrl = PIDController(COB, PIDSettings(phi=gains))
@@ -274,7 +286,7 @@ def test_controllers_keep_the_wheels_on_one_icm_and_never_emit_nan(name: str) ->
 def test_make_controller_builds_by_name_with_settings() -> None:
     assert make_controller("raw", COB).name == "raw"
     c = make_controller("spherical", COB, tau=0.3)
-    assert isinstance(c, SphericalController) and c.settings() == {"tau": 0.3}
+    assert isinstance(c, SphericalController) and c.settings()["tau"] == 0.3
     p = make_controller("pid", COB, phi={"kp": 4.0, "ki": 4.0})
     assert isinstance(p, PIDController) and p.settings()["phi"]["kp"] == 4.0
     assert {"raw", "cartesian", "spherical", "pid", "mpc"} <= set(CONTROLLER_NAMES)

@@ -102,9 +102,15 @@ class FilterSettings:
         off alternately): the spherical filter's peak steering rate is 25× below the
         Cartesian-filtered one and 39× below the raw command's (paper: 10× and 40×). The ratio
         to raw grows in proportion to tau (0.5 s gives 20×).
+    hold_speed : float
+        spherical only: at or below this command speed, m/s, the command's angles are held
+        rather than followed (theta below it in rho, phi below it in translation). Default
+        1e-6: where they are undefined, as in the paper, whose filter therefore follows the
+        angles of any small noise around a zero command (wheels chatter); 0.01 stops that.
     """
 
     tau: float = 1.0
+    hold_speed: float = ICM_SPEED_EPS
 
     def __post_init__(self) -> None:
         if isinstance(self.tau, bool) or not isinstance(self.tau, int | float):
@@ -112,6 +118,10 @@ class FilterSettings:
         if not math.isfinite(self.tau) or self.tau <= 0.0:
             raise InputError(f"controller settings: 'tau' must be positive, got {self.tau!r}")
         object.__setattr__(self, "tau", float(self.tau))
+        h = self.hold_speed
+        if isinstance(h, bool) or not isinstance(h, int | float) or not 0.0 <= h < math.inf:
+            raise InputError(f"controller settings: 'hold_speed' must be ≥ 0, got {h!r}")
+        object.__setattr__(self, "hold_speed", float(h))
 
     def alpha(self, dt: float) -> float:
         """Filter gain per period ``dt``."""
@@ -179,16 +189,19 @@ class CartesianController:
         return f"CartesianController(platform={self.platform.name!r}, tau={self.config.tau:g})"
 
 
-def command_icm(command: np.ndarray, d_max: float) -> tuple[np.ndarray, bool, bool]:
-    """Spherical ICM of a command and which of its angles are defined.
+def command_icm(
+    command: np.ndarray, d_max: float, hold_speed: float = ICM_SPEED_EPS
+) -> tuple[np.ndarray, bool, bool]:
+    """Spherical ICM of a command and which of its angles are to be followed.
 
-    Returns ``(icm, phi_defined, theta_defined)``: theta is undefined at standstill (rho below
-    :data:`ICM_SPEED_EPS`), phi also at pure rotation (translation below it).
+    Returns ``(icm, phi_defined, theta_defined)``: theta is undefined at standstill (rho at or
+    below ``hold_speed``, m/s), phi also at pure rotation (translation at or below it).
     """
     c = np.asarray(command, dtype=float)
     icm = np.asarray(twist_to_icm(c, d_max), dtype=float)
-    theta_defined = bool(icm[0] > ICM_SPEED_EPS)
-    phi_defined = bool(math.hypot(c[0], c[1]) > ICM_SPEED_EPS)
+    eps = max(hold_speed, ICM_SPEED_EPS)
+    theta_defined = bool(icm[0] > eps)
+    phi_defined = bool(math.hypot(c[0], c[1]) > eps)
     return icm, phi_defined, theta_defined
 
 
@@ -216,7 +229,7 @@ class SphericalController:
     def step(
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
-        target, phi_ok, theta_ok = command_icm(command, self.platform.d_max)
+        target, phi_ok, theta_ok = command_icm(command, self.platform.d_max, self.config.hold_speed)
         a = self._alpha
         rho, phi, theta = self._icm
         rho += a * (target[0] - rho)

@@ -22,7 +22,8 @@ its target) and no jump of the ICM rate at the step (no steering-acceleration sp
 ``a`` is the integrator; clamping it to ``rate_limit`` is the anti-windup. rho is kept ≥ 0 and
 theta within [−pi/2, pi/2] (the rate is zeroed where a bound holds). Undefined command angles
 are held: at a standstill command the reference of phi and theta is the current output (rho
-decays to 0), at a pure-rotation command that of phi.
+decays to 0), at a pure-rotation command that of phi; "standstill" and "pure rotation" mean
+below ``PIDSettings.hold_speed`` (1 cm/s), so noise around a zero command does not steer.
 """
 
 from __future__ import annotations
@@ -132,16 +133,25 @@ class PIDSettings:
         every wheel at phi's rate; well inside a 10 rad/s steering limit away from the
         singularity of an ICM on a steering axis).
 
+    hold_speed : float
+        At or below this command speed, m/s, the command's angles are held rather than
+        followed: theta when rho is below it, phi when the translation is (default 0.01 m/s).
+        Where they are merely undefined (1e-6) would let the output follow the wild angles of
+        small noise around a zero command and chatter the wheels; 1 cm/s is far below any
+        intended motion and above joystick and odometry noise.
+
     A dict with keys ``kp, ki, kd, b, rate_limit`` is accepted for each loop.
     """
 
     rho: PIDGains = field(default_factory=lambda: PIDGains.critically_damped(4.0, 1.5))
     phi: PIDGains = field(default_factory=lambda: PIDGains.critically_damped(4.0, 3.0))
     theta: PIDGains = field(default_factory=lambda: PIDGains.critically_damped(4.0, 3.0))
+    hold_speed: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("rho", "phi", "theta"):
             object.__setattr__(self, name, _gains(name, getattr(self, name)))
+        object.__setattr__(self, "hold_speed", _number("hold_speed", self.hold_speed))
 
     def loops(self) -> tuple[PIDGains, PIDGains, PIDGains]:
         return self.rho, self.phi, self.theta
@@ -229,7 +239,7 @@ class PIDController:
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
         dt = self.platform.dt
-        target, phi_ok, theta_ok = command_icm(command, self.platform.d_max)
+        target, phi_ok, theta_ok = command_icm(command, self.platform.d_max, self.config.hold_speed)
         u, a = self._u, self._a
         ref = np.array([target[0], u[1], u[2]])  # held angles: the current output
         if phi_ok:
