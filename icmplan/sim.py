@@ -109,17 +109,20 @@ class WheelModules:
             & (np.abs(exact_rate - r) <= dv * (1.0 + _FEASIBLE_RTOL))
         )
 
-        # Feed-forward: the setpoint's own rate. What remains is the lag behind the previous
-        # setpoint, closed at the largest approach rate from which braking by a·dt per period
-        # still stops within the lag (the discrete form of sqrt(2·a·|lag|); see _braking_rate).
-        ff = (target - self.last_steer_setpoint) / dt
-        lag = self.last_steer_setpoint - s
-        approach = _braking_rate(np.abs(lag), amax, dt)
-        want = ff + np.sign(lag) * approach
-        want = np.clip(want, r - dv, r + dv)
-        want = np.clip(want, -vmax, vmax)
-        new_rate = np.where(exact, exact_rate, want)
-        new_steer = np.where(exact, target, s + want * dt)
+        if np.all(exact):
+            new_rate, new_steer = exact_rate, target.copy()
+        else:
+            # Feed-forward: the setpoint's own rate. What remains is the lag behind the previous
+            # setpoint, closed at the largest approach rate from which braking by a·dt per
+            # period still stops within the lag (the discrete sqrt(2·a·|lag|); _braking_rate).
+            ff = (target - self.last_steer_setpoint) / dt
+            lag = self.last_steer_setpoint - s
+            approach = _braking_rate(np.abs(lag), amax, dt)
+            want = ff + np.sign(lag) * approach
+            want = np.clip(want, r - dv, r + dv)
+            want = np.clip(want, -vmax, vmax)
+            new_rate = np.where(exact, exact_rate, want)
+            new_steer = np.where(exact, target, s + want * dt)
 
         v = self.speed
         vs = np.asarray(speed_setpoint, dtype=float)
