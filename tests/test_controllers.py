@@ -240,6 +240,7 @@ def test_pid_sync_reseeds_the_output_without_a_bump() -> None:
     np.testing.assert_allclose(
         icm_to_twist(pid.icm, 1.0), icm_to_twist([-0.2, 0.0, 0.3], 1.0), atol=1e-12
     )
+    np.testing.assert_array_equal(pid.icm_rate[1:], 0.0)  # the angles jumped, not the motion
     pid.sync([np.nan, 0.0, 0.0])  # ignored
     assert np.all(np.isfinite(pid.icm))
 

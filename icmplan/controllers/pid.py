@@ -180,6 +180,7 @@ class PIDController:
         self._a = np.zeros(3)  # output rate: the integrator
         self._ref = np.zeros(3)  # last reference, for the set-point weight's dr/dt
         self._u_before_step = np.zeros(3)  # output of the period before the last step()
+        self._sync_flipped = False  # whether the last synced ICM had a negative rho
         self._last_call = "reset"
 
     # ----------------------------------------------------------------- state
@@ -198,6 +199,7 @@ class PIDController:
         self._a = np.zeros(3)
         self._ref = self._u.copy()
         self._u_before_step = self._u.copy()
+        self._sync_flipped = False
         self._last_call = "reset"
 
     def sync(self, icm: Any, rate: Any = None) -> None:
@@ -212,19 +214,25 @@ class PIDController:
         rate : array_like, shape (3,), optional
             The output's rate, per second. Default: estimated from the previous period's
             output (the value before the last :meth:`step`, or the last synced value when no
-            step came since), clipped to the rate limits.
+            step came since), clipped to the rate limits; the angles' rates are taken as 0
+            where rho is below ``hold_speed`` or changed sign.
         """
         v = np.asarray(icm, dtype=float).reshape(3)
         if not np.all(np.isfinite(v)):
             return  # never adopt a non-finite state; keep the PID's own
         rho, phi, theta = float(v[0]), float(v[1]), float(v[2])
-        if rho < 0.0:
+        flipped = rho < 0.0
+        if flipped:
             rho, phi, theta = -rho, phi + math.pi, -theta
         theta = min(max(theta, -math.pi / 2), math.pi / 2)
         prev = self._u_before_step if self._last_call == "step" else self._u
         new = np.array([rho, prev[1] + wrap_angle(phi - prev[1]), theta])
         if rate is None:
             est = (new - prev) / self.platform.dt
+            # Across a sign change of rho, or near rho = 0, the angles jump without the
+            # motion doing so: no rate to carry over.
+            if flipped != self._sync_flipped or min(rho, prev[0]) <= self.config.hold_speed:
+                est[1:] = 0.0
         else:
             est = np.asarray(rate, dtype=float).reshape(3)
             if not np.all(np.isfinite(est)):
@@ -232,6 +240,7 @@ class PIDController:
         self._u = new
         self._a = np.clip(est, -self._lim, self._lim)
         self._u_before_step = new.copy()
+        self._sync_flipped = flipped
         self._last_call = "sync"
 
     # ----------------------------------------------------------------- control
