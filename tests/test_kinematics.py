@@ -343,6 +343,10 @@ def test_pure_rotation_ignores_phi(
     # A measured angle exactly between the two branches is a tie that rounding may break
     # either way; away from ties the choice is unique.
     assume(np.all(np.abs(np.abs(ref[0] - meas) - PI / 2) > 1e-9))
+    # theta = ±pi/2 in floating point leaves a translation of ~1e-17·rho; a steering axis
+    # within 1e-3 m of the rotation centre turns that into a visible angle (ill-conditioned
+    # geometry, not a phi dependence).
+    assume(np.all(np.hypot(platform.axes[:, 0], platform.axes[:, 1]) > 1e-3))
     for phi in (-3.0, -1.0, 0.5, 2.0, PI):
         got = wheel_setpoints(platform, np.array([rho, phi, theta]), meas)
         np.testing.assert_allclose(got[0], ref[0], atol=1e-12)
