@@ -343,6 +343,14 @@ def _limits(run: Run) -> dict[str, float]:
         raise InputError(f"run: meta 'limits' lacks key {exc}") from None
 
 
+def _d_max(run: Run) -> float:
+    plat = run.meta.get("platform")
+    value = plat.get("d_max") if isinstance(plat, dict) else run.meta.get("d_max")
+    if value is None:
+        raise InputError("run: meta has no platform 'd_max' (needed for the scaled twist)")
+    return float(value)
+
+
 def count_flips(speed: np.ndarray, threshold: float = FLIP_SPEED) -> np.ndarray:
     """Sign changes of each wheel's speed while |v| > ``threshold``, shape (W,).
 
@@ -399,7 +407,7 @@ def summarize(run: Run) -> dict[str, Any]:
         total += count
     out["violations"] = total
 
-    d_max = float(run.meta.get("platform", {}).get("d_max", 1.0))
+    d_max = _d_max(run)
     scale = np.array([1.0, 1.0, d_max])
     err = (run.twist - run.cmd) * scale
     rows = np.ones(n, dtype=bool)
