@@ -285,7 +285,15 @@ def draw_path(
     if arrows:
         every = max(1, round(arrows / dt))
         k = np.arange(0, len(pose), every)
-        length = 0.05 * max(win[1] - win[0], win[3] - win[2])
+        extent = max(win[1] - win[0], win[3] - win[2])
+        gaps = np.hypot(*np.diff(pose[k, :2], axis=0).T)
+        gaps = gaps[gaps > 1e-9]
+        # As long as the path between two arrows (but no longer than 5% of the window), and
+        # still visible where the robot barely moves.
+        length = 0.05 * extent
+        if gaps.size:
+            length = min(length, 0.8 * float(np.median(gaps)))
+        length = max(length, 0.015 * extent)
         ax.quiver(
             pose[k, 0],
             pose[k, 1],
@@ -396,7 +404,9 @@ def path_figure(
     panel_w = 4.6
     panel_h = float(np.clip((panel_w - 0.9) * aspect, 1.8, 7.0)) + 0.75
     fig = Figure(figsize=(panel_w * cols, panel_h * rows + 0.8), layout="constrained")
-    axes = fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True)
+    # Not shared axes: with an incomplete last row a shared x axis would hide the tick labels
+    # of the panels above the gap. The limits are set equal below.
+    axes = fig.subplots(rows, cols, squeeze=False)
     for k, (run, name) in enumerate(zip(runs, names, strict=True)):
         ax = axes[k // cols][k % cols]
         ref = refs[k]
@@ -548,8 +558,9 @@ def _per_wheel_grid(
                 ax.set_title(name)
             if i == len(rows) - 1:
                 ax.set_xlabel("time, s")
-    handles, lbls = axes[-1][0].get_legend_handles_labels()
-    # the limit entry may be on another row only; collect one of each label across the column
+    handles: list[Any] = []
+    lbls: list[str] = []
+    # each row has its own limit entry: collect one of each label down the first column
     for i in range(len(rows)):
         for h, lb in zip(*axes[i][0].get_legend_handles_labels(), strict=True):
             if lb not in lbls:
@@ -673,7 +684,7 @@ def slip_figure(
     ax.set_xlabel("time, s")
     ax.set_ylabel("slip, m/s")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     scen = _scenario_name(runs)
     fig.suptitle(
         title
