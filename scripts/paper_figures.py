@@ -216,10 +216,29 @@ def fig10(platform: Platform, scen: Scenario, runs: dict[str, Run]) -> matplotli
     sph_icm = runs["spherical"].icm
     sph = np.asarray(icm_to_twist(sph_icm, platform.d_max))
     tau = runs["spherical"].meta["controller"]["settings"].get("tau")
-    fig = Figure(figsize=(14, 11.5), layout="constrained")
-    gs = fig.add_gridspec(3, 2, height_ratios=[1, 1, 1.5])
-    axa = fig.add_subplot(gs[0, 0])
-    axes = [axa] + [fig.add_subplot(gs[i, j], sharex=axa) for i, j in ((0, 1), (1, 0), (1, 1))]
+    styles = (
+        ("unfiltered command", cmd, "tab:red", "-"),
+        ("Cartesian-filtered", cart, "tab:orange", "--"),
+        ("spherical-filtered", sph, "tab:blue", ":"),
+    )
+    poses = [integrate_poses(tw, platform.dt) for _, tw, _, _ in styles]
+    xy = np.concatenate([p[:, :2] for p in poses])
+    lo, hi = xy.min(axis=0) - 0.2, xy.max(axis=0) + 0.2
+    tall = (hi[1] - lo[1]) > 0.75 * (hi[0] - lo[0])
+    # The path panel goes where its aspect ratio fits: beside the time panels when the path is
+    # tall, below them when it is wide.
+    if tall:
+        fig = Figure(figsize=(15, 11), layout="constrained")
+        gs = fig.add_gridspec(4, 2, width_ratios=[1.4, 1])
+        cells = [gs[i, 0] for i in range(4)]
+        path_cell = gs[:, 1]
+    else:
+        fig = Figure(figsize=(14, 11.5), layout="constrained")
+        gs = fig.add_gridspec(3, 2, height_ratios=[1, 1, 1.5])
+        cells = [gs[0, 0], gs[0, 1], gs[1, 0], gs[1, 1]]
+        path_cell = gs[2, :]
+    axa = fig.add_subplot(cells[0])
+    axes = [axa] + [fig.add_subplot(c, sharex=axa) for c in cells[1:]]
     _twist_panel(axes[0], t, cmd, "(a) commanded twist")
     _twist_panel(axes[1], t, cart, f"(b) twist low-pass filtered in Cartesian form (τ = {tau} s)")
     _twist_panel(axes[2], t, sph, "(c) twist of the low-pass filtered spherical ICM (eqs. 10–12)")
@@ -234,34 +253,27 @@ def fig10(platform: Platform, scen: Scenario, runs: dict[str, Run]) -> matplotli
     ax.set_ylabel("m/s, rad")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper right", ncols=3)
-    for a in axes[2:]:
+    for a in axes[3:] if tall else axes[2:]:
         a.set_xlabel("time, s")
 
-    axd = fig.add_subplot(gs[2, :])
-    styles = (
-        ("unfiltered command", cmd, "tab:red", "-"),
-        ("Cartesian-filtered", cart, "tab:orange", "--"),
-        ("spherical-filtered", sph, "tab:blue", ":"),
-    )
-    for label, tw, color, ls in styles:
-        pose = integrate_poses(tw, platform.dt)
+    axd = fig.add_subplot(path_cell)
+    for (label, _, color, ls), pose in zip(styles, poses, strict=True):
         axd.plot(pose[:, 0], pose[:, 1], color=color, linestyle=ls, linewidth=2.0, label=label)
         k = np.arange(0, len(pose), round(1.0 / platform.dt))
         axd.quiver(
             pose[k, 0],
             pose[k, 1],
-            0.12 * np.cos(pose[k, 2]),
-            0.12 * np.sin(pose[k, 2]),
+            0.1 * np.cos(pose[k, 2]),
+            0.1 * np.sin(pose[k, 2]),
             angles="xy",
             scale_units="xy",
             scale=1.0,
             color=color,
-            width=0.004,
+            units="dots",
+            width=2.5,
         )
     axd.plot(0.0, 0.0, "ko", markersize=5, label="start")
     # Quiver arrows do not take part in autoscaling: fit the paths plus an arrow's length.
-    xy = np.concatenate([integrate_poses(tw, platform.dt)[:, :2] for _, tw, _, _ in styles])
-    lo, hi = xy.min(axis=0) - 0.2, xy.max(axis=0) + 0.2
     axd.set_xlim(lo[0], hi[0])
     axd.set_ylim(lo[1], hi[1])
     axd.set_aspect("equal", adjustable="box")
@@ -269,7 +281,10 @@ def fig10(platform: Platform, scen: Scenario, runs: dict[str, Run]) -> matplotli
     axd.set_ylabel("world y, m")
     axd.grid(True, alpha=0.3)
     axd.legend(
-        fontsize=8, loc="best", title="ideal paths (arrows: heading every 1 s)", title_fontsize=8
+        fontsize=8,
+        loc="lower right",
+        title="ideal paths (arrows: heading every 1 s)",
+        title_fontsize=8,
     )
     axd.set_title("(d) ideal paths of (a), (b), (c)", fontsize=10, loc="left")
     fig.suptitle(f"Fig. 10 — {scen.name}: command, its two low-pass filters, and their paths")
