@@ -84,7 +84,54 @@ def _parser() -> argparse.ArgumentParser:
         "--reference", type=Path, help="a plan (.npz from 'icmplan plan') for the MPC to follow"
     )
     sim.set_defaults(func=_cmd_sim)
+
+    cmp_ = sub.add_parser(
+        "compare", help="run several controllers on one scenario: runs, table, figures"
+    )
+    cmp_.add_argument("scenario", help="problems/*.toml or a CSV file with header t,vx,vy,omega")
+    cmp_.add_argument(
+        "--controllers",
+        default="raw,cartesian,spherical,pid,mpc",
+        help="comma-separated controller names (default: %(default)s; also cob, greedy)",
+    )
+    _add_platform(cmp_)
+    cmp_.add_argument(
+        "--smooth",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Ruckig jerk-limited smoothing of the wheel setpoints (default: on)",
+    )
+    cmp_.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: out/<scenario name>)"
+    )
+    cmp_.set_defaults(func=_cmd_compare)
     return parser
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from icmplan.platform import load_platform
+    from icmplan.report import run_compare
+    from icmplan.scenario import load_scenario
+
+    platform = load_platform(args.platform)
+    scenario = load_scenario(args.scenario)
+    out = args.out if args.out is not None else Path("out") / scenario.name
+    bars: list[Progress] = []
+
+    def progress(name: str) -> Progress:
+        bar = Progress(f"compare {scenario.name} [{name}]")
+        bars.append(bar)
+        return bar
+
+    result = run_compare(
+        platform, scenario, args.controllers, out, smooth=args.smooth, progress=progress
+    )
+    print(result.table)
+    print(f"written to {out}/")
+    if result.failures:
+        print(f"icmplan: {result.message}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:

@@ -99,3 +99,23 @@ def test_existing_output_survives_a_failed_run(tmp_path: Path) -> None:
 def test_pose_task_is_refused_by_sim() -> None:
     r = icmplan("sim", PROBLEMS / "p2p_translate.toml", "--controller", "raw")
     assert r.returncode == 2 and "icmplan plan" in r.stderr
+
+
+def test_compare_writes_runs_table_and_figures(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    r = icmplan(
+        "compare", short_toml(tmp_path), "--controllers", "raw,pid", "--no-smooth", "--out", out
+    )
+    assert r.returncode == 0, r.stderr
+    assert "raw" in r.stdout and "pid" in r.stdout and "tracking_rms" in r.stdout
+    for name in ("raw.npz", "pid.npz", "summary.json", "table.txt", "path.png", "steering.png"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["controllers"]) == {"raw", "pid"}
+
+
+def test_compare_unknown_controller_exits_2_and_writes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    r = icmplan("compare", short_toml(tmp_path), "--controllers", "raw,lqr", "--out", out)
+    assert r.returncode == 2 and "lqr" in r.stderr
+    assert not out.exists()
