@@ -256,6 +256,9 @@ class _Group:
         self._sync_now = sync
         self.vmax = vmax
         self.amax = amax
+        self.velocity_dofs = [
+            i for i, c in enumerate(interfaces) if c == ruckig.ControlInterface.Velocity
+        ]
         # Braking-invariant bound on |a|·|a| / (2·j_max): checked on the output.
         self.inv2j = [0.5 / j for j in jmax]
 
@@ -299,15 +302,16 @@ class _Group:
         """The planned state one period ahead; raises _RuckigFailure if it is unusable."""
         out = self.out
         p, v, a = out.new_position, out.new_velocity, out.new_acceleration
-        vmax, amax, inv2j = self.vmax, self.amax, self.inv2j
+        if not math.isfinite(sum(p) + sum(v) + sum(a)):
+            raise _RuckigFailure("non-finite output")
         tol = 1.0 + _RTOL
-        for i in range(self.n):
+        vmax, amax, inv2j = self.vmax, self.amax, self.inv2j
+        for i in self.velocity_dofs:
+            # The velocity interface does not enforce max_velocity: |v| within the limit,
+            # now and after braking the acceleration to zero.
             vi, ai = v[i], a[i]
-            if not (math.isfinite(p[i]) and math.isfinite(vi) and math.isfinite(ai)):
-                raise _RuckigFailure(f"non-finite output of DoF {i}")
-            # |v| within the limit, now and after braking the acceleration to zero.
-            reach = abs(vi + ai * abs(ai) * inv2j[i])
-            if abs(vi) > vmax[i] * tol or reach > vmax[i] * tol or abs(ai) > amax[i] * tol:
+            reach = vi + ai * abs(ai) * inv2j[i]
+            if abs(vi) > vmax[i] * tol or abs(reach) > vmax[i] * tol or abs(ai) > amax[i] * tol:
                 raise _RuckigFailure(f"DoF {i}: output (v={vi:g}, a={ai:g}) beyond its limits")
         return p, v, a
 

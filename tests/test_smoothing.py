@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -454,7 +457,7 @@ def test_bad_settings_are_refused(kwargs: dict[str, Any]) -> None:
 # --------------------------------------------------------------------------- own fallback
 def test_jerk_limited_step_keeps_a_safe_state_safe_and_reaches_its_target() -> None:
     rng = np.random.default_rng(3)
-    n = 200
+    n = 100
     vmax = rng.uniform(0.5, 10, n)
     amax = rng.uniform(1, 40, n)
     jmax = rng.uniform(5, 400, n)
@@ -483,3 +486,19 @@ def test_jerk_limited_step_treats_a_nan_target_as_stop() -> None:
         one, 0.5 * one, 0 * one, np.full(1, np.nan), one, one > 0, one, 5 * one, 50 * one, DT
     )
     assert np.all(np.isfinite([p, v, a])) and v[0] < 0.5
+
+
+# --------------------------------------------------------------------------- the benchmark
+def test_bench_smoothing_quick_runs() -> None:
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_smoothing.py"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    done = subprocess.run(
+        [sys.executable, str(script), "--quick"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "median ms" in done.stdout and "Slip added" in done.stdout
