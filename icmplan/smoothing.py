@@ -758,17 +758,18 @@ def jerk_limited_step(
     dt: float,
     n_candidates: int = 41,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One period of constant jerk per DoF towards a target, within velocity/accel/jerk limits.
+    """One period of bounded jerk per DoF towards a target, within velocity/accel/jerk limits.
 
-    The fallback when Ruckig fails. Each DoF picks the jerk, among ``n_candidates`` values in
-    ``[−jmax, jmax]``, closest to a braking-aware wish (position DoFs approach
+    The fallback when Ruckig fails. Each DoF picks the constant jerk, among ``n_candidates``
+    values in ``[−jmax, jmax]``, closest to a braking-aware wish (position DoFs approach
     ``target_p`` at the largest speed from which they can still stop, plus ``target_v``;
     velocity DoFs approach ``target_v``) such that after the period ``|a| ≤ amax`` and the
     velocity reached when braking the acceleration to zero at ``jmax`` stays within ``vmax``,
-    and ``|v| ≤ vmax`` within the period. From a state that satisfies these, the candidate
-    that brakes the acceleration at full jerk always qualifies, so the output stays within the
-    limits; from one that does not, the least-violating candidate is taken. Never NaN for
-    finite input; a non-finite target is treated as "stop" (target velocity 0, no position).
+    and ``|v| ≤ vmax`` within the period. Where none qualifies, it brakes the acceleration to
+    zero at full jerk and holds it: from a state that satisfies the conditions (a *safe*
+    state) that always stays within the limits, so safe states stay safe; from an unsafe one
+    the least-violating candidate is taken. Never NaN for finite input; a non-finite target is
+    treated as "stop" (target velocity 0, no position).
 
     Parameters
     ----------
@@ -841,4 +842,22 @@ def jerk_limited_step(
     none_ok = ~np.any(feasible, axis=1)
     best = np.where(none_ok, np.argmin(excess, axis=1), best)
     rows = np.arange(len(p))
-    return p1[rows, best], v1[rows, best], a1[rows, best]
+    p_out, v_out, a_out = p1[rows, best], v1[rows, best], a1[rows, best]
+
+    # Where no constant jerk qualifies (full braking for a whole period would overshoot the
+    # acceleration bound the other way), brake the acceleration to zero at full jerk and hold
+    # it there: the velocity then ends at v + a·|a|/(2·jmax), within vmax from a safe state.
+    jb = -np.sign(a) * jmax
+    tau = np.minimum(np.abs(a) / jmax, dt)
+    rest = dt - tau
+    a_b = a + jb * tau
+    v_b = v + a * tau + 0.5 * jb * tau * tau
+    p_b = p + v * tau + 0.5 * a * tau * tau + jb * tau**3 / 6.0
+    p_b, v_b, a_b = p_b + v_b * rest + 0.5 * a_b * rest * rest, v_b + a_b * rest, a_b
+    brake_ok = (np.abs(v_b) <= vmax * (1 + 1e-12)) & (np.abs(a_b) <= amax * (1 + 1e-12))
+    use_brake = none_ok & brake_ok
+    return (
+        np.where(use_brake, p_b, p_out),
+        np.where(use_brake, v_b, v_out),
+        np.where(use_brake, a_b, a_out),
+    )
