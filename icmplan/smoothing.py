@@ -45,11 +45,16 @@ setpoints (``estimate="cubic"``; ``"quadratic"``: through three), e.g. for the s
 ``ṡ = (11·s_k − 18·s_{k−1} + 9·s_{k−2} − 2·s_{k−3})/(6·dt)``. These are consistent with the
 positions, which the exact one-period plan needs: with the plain backward difference
 ``(s_k − s_{k−1})/dt`` the target velocity lags the target angle by half a period and the exact
-plan is infeasible for any curved stream. Where the raw stream moves faster than the limits (a
-jump, not a rate), the target rate is ``(s_k − s_{k−1})/dt`` and the target steering
-acceleration 0. Target rates are clipped to the limits and target accelerations so that the
-target state can brake within the velocity limit (``|a| ≤ sqrt(2·j_max·(v_max − |v|))``:
-Ruckig rejects others, and the velocity interface does not enforce ``max_velocity`` itself).
+plan is infeasible for any curved stream. Where the raw stream moves faster than the limits, a
+difference is a jump, not a rate: the target rate is the smaller of the last two backward
+differences ``(s_k − s_{k−1})/dt`` and ``(s_{k−1} − s_{k−2})/dt`` if they have the same sign
+(a rate that has lasted, e.g. a ramp faster than the limit), else 0 (after a single step: a
+target passed at full rate would be overshot, and under synchronisation a DoF that has to wait
+for a slower one backs up for a run-up); the target steering acceleration is then 0 (the drive's
+target acceleration follows the same rule). Target rates are clipped to the limits and target
+accelerations so that the target state can brake within the velocity limit
+(``|a| ≤ sqrt(2·j_max·(v_max − |v|))``: Ruckig rejects others, and the velocity interface does
+not enforce ``max_velocity`` itself).
 
 Failures
 --------
@@ -588,8 +593,8 @@ class RuckigSmoother:
             )
             if ok and cubic:
                 ok = -dvstep <= e0 <= dvstep and -djstep <= e1 - e0 <= djstep
-            if not ok:
-                acc = e2 * idt
+            if not ok:  # as for the steering: only a rate of change that has lasted
+                acc = (e2 if abs(e2) < abs(e1) else e1) * idt if e1 * e2 > 0.0 else 0.0
             elif cubic:
                 acc = (11.0 * e2 - 7.0 * e1 + 2.0 * e0) * idt / 6.0
             else:
