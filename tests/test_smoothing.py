@@ -222,6 +222,31 @@ def test_closed_loop_runs_have_no_violations_and_little_added_slip(controller: s
     assert sm.stats.steps == len(cmd) and sm.stats.fallbacks == 0
 
 
+@pytest.mark.parametrize("seed", range(2))
+def test_random_commands_in_closed_loop_stay_within_every_limit(seed: int) -> None:
+    """Piecewise-constant random twists with NaN rows, raw controller, through the simulator."""
+    rng = np.random.default_rng(100 + seed)
+    n = 400
+    cmd = np.repeat(rng.uniform([-1, -1, -2], [1, 1, 2], (n // 20, 3)), 20, axis=0)
+    cmd[rng.choice(n, 10, replace=False)] = np.nan
+    sm = RuckigSmoother(COB)
+    run = simulate(COB, cmd, make_controller("raw", COB), smoother=sm)
+    assert summarize(run)["violations"] == 0
+    # Jerk within its limit between NaN rows (safe stops, after which the simulator resets
+    # the smoother).
+    finite = np.all(np.isfinite(cmd), axis=1)
+    bounds = np.flatnonzero(np.diff(np.r_[0, finite.astype(int), 0]))
+    segments = [np.arange(a, b) for a, b in zip(bounds[::2], bounds[1::2], strict=True)]
+    assert sum(len(seg) for seg in segments) == int(finite.sum())
+    for seg in segments:
+        if len(seg) > 3:
+            jerk = np.diff(run.steer[seg], 3, axis=0) / DT**3
+            assert np.max(np.abs(jerk)) <= COB.limits.steer_jerk * (1 + RTOL)
+            djerk = np.diff(run.wheel_speed[seg], 2, axis=0) / DT**2
+            assert np.max(np.abs(djerk)) <= COB.limits.drive_jerk * (1 + RTOL)
+    assert sm.stats.fallbacks == 0
+
+
 # --------------------------------------------------------------------------- pass-through
 def test_a_feasible_slow_stream_passes_unchanged() -> None:
     steer, speed = icm_stream(COB, slow_twists())
