@@ -303,17 +303,22 @@ class _Group:
             raise _RuckigFailure(f"ruckig result {getattr(result, 'name', result)}")
         return result.name, self.out.trajectory.duration
 
-    def new_state(self) -> _State:
-        """The planned state one period ahead; raises _RuckigFailure if it is unusable."""
+    def new_state(self, strict: bool = False) -> _State:
+        """The planned state one period ahead; raises _RuckigFailure if it is unusable.
+
+        Checks the velocity-interface DoFs (or, if ``strict``, all of them) against the
+        limits: the velocity interface does not enforce ``max_velocity``, and a DoF that
+        arrives before the period ends (unsynchronised, without the minimum duration) runs on
+        at its target state.
+        """
         out = self.out
         p, v, a = out.new_position, out.new_velocity, out.new_acceleration
         if not math.isfinite(sum(p) + sum(v) + sum(a)):
             raise _RuckigFailure("non-finite output")
         tol = 1.0 + _RTOL
         vmax, amax, inv2j = self.vmax, self.amax, self.inv2j
-        for i in self.velocity_dofs:
-            # The velocity interface does not enforce max_velocity: |v| within the limit,
-            # now and after braking the acceleration to zero.
+        for i in range(self.n) if strict else self.velocity_dofs:
+            # |v| within the limit, now and after braking the acceleration to zero.
             vi, ai = v[i], a[i]
             reach = vi + ai * abs(ai) * inv2j[i]
             if abs(vi) > vmax[i] * tol or abs(reach) > vmax[i] * tol or abs(ai) > amax[i] * tol:
@@ -634,19 +639,21 @@ class RuckigSmoother:
         """Plan every group from the current state.
 
         Returns (result, longest duration, state one period ahead); raises _RuckigFailure if
-        any group fails.
+        any group fails. ``sync`` overrides the groups' synchronisation (the retry); its
+        output is then checked on every DoF.
         """
+        strict = sync is not None
         if len(self._groups) == 1:
             g = self._groups[0]
             result, duration = g.plan(p, v, a, horizon, sync)
-            return result, duration, g.new_state()
+            return result, duration, g.new_state(strict)
         result, duration = "", 0.0
         np_, nv, na = list(self._p), list(self._v), list(self._a)
         for g in self._groups:
             sl = g.dofs
             result, dur = g.plan(p[sl], v[sl], a[sl], horizon, sync)
             duration = max(duration, dur)
-            np_[sl], nv[sl], na[sl] = g.new_state()
+            np_[sl], nv[sl], na[sl] = g.new_state(strict)
         return result, duration, (np_, nv, na)
 
     def _cost(self, new: _State, p_t: list[float], v_t: list[float]) -> float:
