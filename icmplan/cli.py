@@ -105,7 +105,56 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=None, help="output directory (default: out/<scenario name>)"
     )
     cmp_.set_defaults(func=_cmd_compare)
+
+    bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
+    bench.add_argument(
+        "--horizon", type=int, nargs="+", default=[10, 20, 40], help="horizons (default: 10 20 40)"
+    )
+    bench.add_argument(
+        "--solver",
+        nargs="+",
+        default=["ipopt"],
+        choices=("ipopt", "fatrop", "sqpmethod"),
+        help="NLP solvers (default: ipopt)",
+    )
+    bench.add_argument("--jit", action="store_true", help="compile the NLP functions (needs gcc)")
+    bench.add_argument(
+        "--scenario", default=None, help="scenario file (default: the bundled slalom)"
+    )
+    bench.add_argument("--steps", type=int, default=250, help="control steps per variant")
+    _add_platform(bench)
+    bench.set_defaults(func=_cmd_bench)
     return parser
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from icmplan.bench import bench_mpc, format_bench
+    from icmplan.platform import load_platform
+    from icmplan.scenario import load_scenario
+
+    platform = load_platform(args.platform)
+    path = args.scenario
+    if path is None:  # the bundled slalom: in the working directory, else beside the package
+        path = Path("problems") / "slalom.toml"
+        if not path.is_file():
+            path = Path(__file__).resolve().parent.parent / "problems" / "slalom.toml"
+    scenario = load_scenario(path)
+    if scenario.is_pose_task:
+        raise InputError(f"{path}: bench needs a command scenario, not a [poses] task")
+    if args.steps < 1 or any(h < 1 for h in args.horizon):
+        raise InputError("--steps and --horizon must be positive")
+    rows = bench_mpc(
+        platform,
+        scenario,
+        horizons=args.horizon,
+        solvers=args.solver,
+        steps=args.steps,
+        jit=args.jit,
+        progress=lambda label: Progress(f"bench {label}"),
+    )
+    print(f"scenario: {scenario.name}, platform: {platform.name}")
+    print(format_bench(rows, budget_ms=1000.0 * platform.dt))
+    return 0
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
