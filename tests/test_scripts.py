@@ -1,0 +1,46 @@
+"""Each script in scripts/ runs once, as a user would run it (``--quick``, ``MPLBACKEND=Agg``)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = ROOT / "scripts"
+
+
+def run_script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, MPLBACKEND="Agg")
+    return subprocess.run(
+        [sys.executable, str(SCRIPTS / name), *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
+        timeout=600,
+    )
+
+
+@pytest.mark.integration
+def test_bench_kinematics() -> None:
+    r = run_script("bench_kinematics.py", "--quick")
+    assert r.returncode == 0, r.stderr
+    assert "samples" in r.stdout
+
+
+@pytest.mark.integration
+def test_bench_smoothing() -> None:
+    r = run_script("bench_smoothing.py", "--quick")
+    assert r.returncode == 0, r.stderr
+    assert "median" in r.stdout
+
+
+@pytest.mark.integration
+def test_results_table() -> None:
+    r = run_script("results_table.py", "--quick", "--controllers", "pid,greedy")
+    assert r.returncode == 0, r.stderr
+    assert "| scenario | pid | greedy |" in r.stdout and "90-degree step" in r.stdout
