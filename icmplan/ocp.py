@@ -36,7 +36,7 @@ Inequalities per wheel and node: drive-motor limit with the compensation term (S
 ``|v + R·(d/R − kappa)·r| ≤ drive_speed``; optionally the lateral (centripetal) acceleration
 ``|v·r| ≤ lateral_accel``; and the platform's command limits on ``t*``.
 
-Cost: the tracking error of the scaled twist ``‖rho·u − t*_cmd‖²`` normalised by the speed limit,
+Cost: the tracking error of the scaled twist ``‖rho·u − t*_cmd‖²`` relative to the command,
 plus small penalties on the normalised steering and drive accelerations and on the lateral
 acceleration ``v·r`` (without it the optimiser steers a moving wheel to shed speed faster than
 the drive may brake, e.g. swings the wheels by pi to reverse).
@@ -63,7 +63,7 @@ import casadi as ca
 import numpy as np
 
 from icmplan.controllers.base import WheelState
-from icmplan.kinematics import axis_velocities, icm_to_twist, unscaled_twist, wheel_setpoints
+from icmplan.kinematics import axis_velocities, icm_to_twist, unscaled_twist
 from icmplan.platform import Platform
 
 __all__ = [
@@ -94,13 +94,17 @@ class Weights:
         On ``(steering acceleration / limit)²`` per wheel and node.
     drive_accel : float
         On ``(drive acceleration / limit)²`` per wheel and node.
+    steer_rate : float
+        On ``(steering rate / limit)²`` per wheel and node: damps the approach to a new angle
+        (with a quadratic tracking cost alone the optimum overshoots, Fuller's phenomenon).
     lateral : float
         On ``(v·steer_rate / drive_accel)²`` per wheel and node: steering a moving wheel.
     """
 
     track: float = 1.0
-    steer_accel: float = 1e-4
-    drive_accel: float = 1e-4
+    steer_accel: float = 1e-6
+    drive_accel: float = 1e-6
+    steer_rate: float = 3e-2
     lateral: float = 1e-2
 
 
@@ -154,6 +158,10 @@ class OCPSpec:
         ``steer_stop``: steering rates zero at the last node; ``rest``: also speeds zero.
     jit : bool
         Compile the NLP's functions with the C compiler (CasADi JIT).
+    track_floor : float
+        The tracking error of node k is weighted by ``1/(|t*_cmd,k|² + (floor·drive_speed)²)``:
+        relative to the command, so a slow command is steered to as urgently as a fast one,
+        with a floor that keeps a zero command finite.
     """
 
     platform: Platform
@@ -166,6 +174,7 @@ class OCPSpec:
     lateral_accel: float | None = None
     terminal: Terminal = "none"
     jit: bool = False
+    track_floor: float = 0.1
 
     def __post_init__(self) -> None:
         if int(self.horizon) < 1:
@@ -201,6 +210,7 @@ class OCPSpec:
             "lateral_accel": self.lateral_accel,
             "terminal": self.terminal,
             "jit": self.jit,
+            "track_floor": self.track_floor,
         }
 
 
@@ -318,7 +328,8 @@ class OCP:
 
         x0 = ca.SX.sym("x0", self.nx)
         cmd = ca.SX.sym("cmd", 3, n)  # scaled command twist per node
-        params = ca.vertcat(x0, ca.vec(cmd))
+        nrm = ca.SX.sym("nrm", n)  # tracking normaliser per node, 1/(m/s)²
+        params = ca.vertcat(x0, ca.vec(cmd), nrm)
 
         xs: list[Any] = []
         lbx: list[float] = []
@@ -386,9 +397,10 @@ class OCP:
 
             tstar = rho * u
             err = tstar - cmd[:, k]
-            cost += wts.track * ca.sumsqr(err) / lim.drive_speed**2
+            cost += wts.track * ca.sumsqr(err) * nrm[k]
             cost += wts.steer_accel * ca.sumsqr(alpha) + wts.drive_accel * ca.sumsqr(beta)
             cost += wts.lateral * ca.sumsqr(v_k * r_k) / lim.drive_accel**2
+            cost += wts.steer_rate * ca.sumsqr(r_k) / lim.steer_rate**2
 
             xs.append(xnext)
             sb = 1e4  # steering angle itself is unbounded (continuous); keep finite for fatrop
@@ -474,58 +486,92 @@ class OCP:
         cs = c.copy()
         cs[:, 2] *= self.spec.platform.d_max
         x0 = np.concatenate([state.steer, state.steer_rate, state.speed])
-        return np.concatenate([x0, cs.reshape(-1)])
+        floor = self.spec.track_floor * self.spec.platform.limits.drive_speed
+        nrm = 1.0 / (np.sum(cs * cs, axis=1) + floor * floor)
+        return np.concatenate([x0, cs.reshape(-1), nrm])
 
     def guess_from_command(self, state: WheelState, commands: np.ndarray) -> Guess:
-        """A cold-start guess: the wheels toward the setpoints of each node's command.
+        """A cold-start guess: the wheels turned toward each node's command within the limits.
 
-        Breaks the saddle at rest (where the cost has zero gradient in the ICM direction) by
-        pointing the direction at the commanded one, on the sign (branch) that keeps the wheels
-        nearest their measured angles.
+        Each wheel follows a braking-curve profile (rate and acceleration limited) toward the
+        setpoint of the command on the branch nearest its angle; the ICM direction of each node
+        is the one the guessed wheel angles agree on best, signed toward the command, and rho
+        the command's component along it. This breaks the saddle at rest (where the cost has
+        no gradient in the ICM direction) without pointing the ICM where the wheels cannot be.
         """
         p = self.spec.platform
         lim = p.limits
-        w, n, dt = self.n_wheels, self.horizon, self.spec.step
+        n, dt = self.horizon, self.spec.step
         c = np.asarray(commands, dtype=float).reshape(n, 3)
         x = np.zeros(self.n_x)
         s_prev = np.asarray(state.steer, float).copy()
         v_prev = np.asarray(state.speed, float).copy()
         r_prev = np.asarray(state.steer_rate, float).copy()
         u_prev = _direction_of_wheels(p, s_prev)
+        da, dr, dv = lim.steer_accel * dt, lim.steer_rate, lim.drive_accel * dt
         for k in range(n):
             tstar = c[k].copy()
             tstar[2] *= p.d_max
             mag = float(np.linalg.norm(tstar))
             if mag > 1e-9:
-                u = tstar / mag
-                icm = np.array([1.0, math.atan2(u[1], u[0]), math.asin(np.clip(u[2], -1, 1))])
-                steer_t, _ = wheel_setpoints(p, icm, s_prev)
-                s0 = _unbranched(p, u)
-                flips = np.round((steer_t - s0) / np.pi).astype(int) % 2
-                sign = -1.0 if flips.sum() * 2 > w else 1.0
-                u = sign * u
-                rho_t = sign * mag
+                target = _branch_nearest(p, tstar / mag, s_prev)
             else:
-                u = u_prev
-                rho_t = 0.0
-            # Move the wheels toward the target at the steering limits (rough, not feasible).
-            s_t = _branch_nearest(p, u, s_prev)
-            step = np.clip(s_t - s_prev, -lim.steer_rate * dt, lim.steer_rate * dt)
-            s_k = s_prev + step
-            r_k = step / dt
-            rho_k = rho_t
+                target = s_prev
+            e = target - s_prev
+            want = np.sign(e) * np.minimum(dr, np.sqrt(2.0 * lim.steer_accel * np.abs(e)))
+            r_k = np.clip(np.clip(want, r_prev - da, r_prev + da), -dr, dr)
+            s_k = s_prev + dt * r_k
+            u = _direction_of_wheels(p, s_k)
+            if float(u @ tstar) < 0.0 or (mag <= 1e-9 and float(u @ u_prev) < 0.0):
+                u = -u
+            rho_k = float(u @ tstar)
             v_k = rho_k * _speed_factor(p, u, s_k)
-            v_k = np.clip(v_k, v_prev - lim.drive_accel * dt, v_prev + lim.drive_accel * dt)
-            alpha = np.clip((r_k - r_prev) / (dt * lim.steer_accel), -1, 1)
-            beta = np.clip((v_k - v_prev) / (dt * lim.drive_accel), -1, 1)
-            x[self._i_alpha[k]] = alpha
-            x[self._i_beta[k]] = beta
+            v_k = np.clip(np.clip(v_k, v_prev - dv, v_prev + dv), -lim.drive_speed, lim.drive_speed)
+            x[self._i_alpha[k]] = np.clip((r_k - r_prev) / da, -1, 1)
+            x[self._i_beta[k]] = np.clip((v_k - v_prev) / dv, -1, 1)
             x[self._i_rho[k]] = rho_k
             x[self._i_dir[k]] = self._dir_vars(u)
             x[self._i_s[k]] = s_k
             x[self._i_r[k]] = r_k
             x[self._i_v[k]] = v_k
             s_prev, r_prev, v_prev, u_prev = s_k, r_k, v_k, u
+        return Guess(x)
+
+    def guess_hold(self, state: WheelState, commands: np.ndarray, rho: float = 1e-3) -> Guess:
+        """A nearly feasible guess: wheels held (braking any steering rate), ICM direction the
+        one the wheels agree on, signed toward the first non-zero command, and a small rho
+        ramp along it so that the cost has a gradient toward the command's direction (at
+        rho = 0 the ICM direction is a saddle)."""
+        p = self.spec.platform
+        lim = p.limits
+        n, dt = self.horizon, self.spec.step
+        c = np.asarray(commands, dtype=float).reshape(n, 3) * np.array([1.0, 1.0, p.d_max])
+        x = np.zeros(self.n_x)
+        s_prev = np.asarray(state.steer, float).copy()
+        r_prev = np.asarray(state.steer_rate, float).copy()
+        v_prev = np.asarray(state.speed, float).copy()
+        nz = np.flatnonzero(np.linalg.norm(c, axis=1) > 1e-9)
+        ref = c[nz[0]] if len(nz) else None
+        da, dv = lim.steer_accel * dt, lim.drive_accel * dt
+        for k in range(n):
+            r_k = np.clip(0.0, r_prev - da, r_prev + da)
+            s_k = s_prev + dt * r_k
+            u = _direction_of_wheels(p, s_k)
+            if ref is not None and float(u @ ref) < 0.0:
+                u = -u
+            f = _speed_factor(p, u, s_k)
+            # Keep the measured speeds' sign (rho of the wheels now) and brake toward rho.
+            rho_now = float(f @ v_prev / max(float(f @ f), 1e-12))
+            rho_k = rho_now + float(np.clip(rho - rho_now, -dv, dv))
+            v_k = rho_k * f
+            x[self._i_alpha[k]] = np.clip((r_k - r_prev) / da, -1, 1)
+            x[self._i_beta[k]] = np.clip((v_k - v_prev) / dv, -1, 1)
+            x[self._i_rho[k]] = rho_k
+            x[self._i_dir[k]] = self._dir_vars(u)
+            x[self._i_s[k]] = s_k
+            x[self._i_r[k]] = r_k
+            x[self._i_v[k]] = v_k
+            s_prev, r_prev, v_prev = s_k, r_k, v_k
         return Guess(x)
 
     def _dir_vars(self, u: np.ndarray) -> np.ndarray:
@@ -585,12 +631,12 @@ class OCP:
     ) -> OCPResult:
         """Solve from the measured ``state`` for the command twists ``commands`` (N, 3).
 
-        ``guess`` = None uses :meth:`guess_from_command`. ``max_ms`` is not enforced here (the
+        ``guess`` = None uses :meth:`guess_hold`. ``max_ms`` is not enforced here (the
         caller measures ``solve_ms``); it is kept for solvers with a wall-time option.
         """
         del max_ms
         if guess is None:
-            guess = self.guess_from_command(state, commands)
+            guess = self.guess_hold(state, commands)
         args: dict[str, Any] = {
             "x0": guess.x,
             "p": self.params(state, commands),

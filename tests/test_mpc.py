@@ -1,0 +1,136 @@
+"""The MPC controller: fallback, deadband, interface; two closed-loop integration checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from icmplan import Platform
+from icmplan.controllers import make_controller
+from icmplan.controllers.base import Mode, WheelState
+from icmplan.controllers.mpc import MPCController, MPCSettings
+from icmplan.errors import InputError
+from icmplan.runfile import summarize
+from icmplan.sim import simulate
+
+
+@pytest.fixture(scope="module")
+def cob() -> Platform:
+    return Platform.care_o_bot_3()
+
+
+def within_limits(platform: Platform, steer, speed, state: WheelState) -> bool:
+    lim = platform.limits
+    dt = platform.dt
+    rate = (steer - state.steer) / dt
+    acc = (rate - state.steer_rate) / dt
+    dacc = (speed - state.speed) / dt
+    tol = 1.0 + 1e-9
+    return bool(
+        np.all(np.abs(rate) <= lim.steer_rate * tol)
+        and np.all(np.abs(acc) <= lim.steer_accel * tol)
+        and np.all(np.abs(speed) <= lim.drive_speed * tol)
+        and np.all(np.abs(dacc) <= lim.drive_accel * tol)
+    )
+
+
+def test_impossible_budget_falls_back_to_clipped_pid(cob: Platform) -> None:
+    ctrl = MPCController(cob, MPCSettings(horizon=5, budget_ms=1e-6))
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    sp = ctrl.step(0.0, np.array([0.0, 0.8, 0.0]), state)
+    assert sp.mode == Mode.FALLBACK
+    assert "budget" in sp.info["reason"] or "solver" in sp.info["reason"]
+    assert within_limits(cob, sp.steer, sp.speed, state)
+
+
+def test_solver_failure_falls_back_and_the_next_step_retries(cob: Platform) -> None:
+    ctrl = MPCController(cob, MPCSettings(horizon=5, options={"max_iter": 0}, budget_ms=1e9))
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    calls = []
+    solve = ctrl.ocp.solve
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return solve(*args, **kwargs)
+
+    ctrl.ocp.solve = counting  # type: ignore[method-assign]
+    for k in range(3):
+        sp = ctrl.step(k * cob.dt, np.array([0.5, 0.0, 0.3]), state)
+        assert sp.mode == Mode.FALLBACK
+        assert sp.info["reason"].startswith("solver")
+        assert within_limits(cob, sp.steer, sp.speed, state)
+        rate = (sp.steer - state.steer) / cob.dt
+        state = WheelState(sp.steer, rate, sp.speed, (sp.speed - state.speed) / cob.dt)
+    assert len(calls) == 3  # every step tries the optimiser again
+
+
+def test_optimiser_step_is_consistent_and_syncs_the_pid(cob: Platform) -> None:
+    ctrl = MPCController(cob, MPCSettings(horizon=8, budget_ms=1e9))
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    sp = ctrl.step(0.0, np.array([0.4, 0.0, 0.0]), state)
+    assert sp.mode == Mode.OPTIMISER
+    assert within_limits(cob, sp.steer, sp.speed, state)
+    np.testing.assert_allclose(ctrl.pid.icm[0], abs(sp.icm[0]), atol=1e-12)
+
+
+def test_deadband_holds_the_wheels_at_noise(cob: Platform) -> None:
+    ctrl = MPCController(cob, MPCSettings(horizon=5, budget_ms=1e9))
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    rng = np.random.default_rng(3)
+    for k in range(10):
+        sp = ctrl.step(k * cob.dt, rng.normal(0.0, 0.003, 3), state)
+        np.testing.assert_allclose(sp.steer, 0.0, atol=1e-9)
+        np.testing.assert_allclose(sp.speed, 0.0, atol=1e-9)
+
+
+def test_settings_validation_and_factory(cob: Platform) -> None:
+    with pytest.raises(InputError):
+        MPCSettings(horizon=0)
+    with pytest.raises(InputError):
+        MPCSettings(solver="nope")
+    ctrl = make_controller("mpc", cob, horizon=4)
+    assert isinstance(ctrl, MPCController)
+    assert ctrl.settings()["horizon"] == 4
+    assert ctrl.settings()["budget_ms"] == pytest.approx(20.0)
+    assert "MPCController(" in repr(ctrl)
+
+
+@pytest.mark.integration
+def test_shuttle_reverses_without_steering(cob: Platform) -> None:
+    """Forward–reverse: the drive speeds pass through zero, the wheels stay (< 0.05 rad)."""
+    t = np.arange(0.0, 4.0, cob.dt)
+    vx = np.interp(t, [0.0, 0.5, 1.5, 2.5, 4.0], [0.0, 0.5, 0.5, -0.5, -0.5])
+    cmds = np.stack([vx, 0 * t, 0 * t], axis=1)
+    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9))
+    s = summarize(simulate(cob, cmds, ctrl))
+    assert s["violations"] == 0
+    assert s["slip_max"] < 1e-6
+    assert s["steer_travel"] < 0.05
+    assert s["fallback_fraction"] == 0.0
+
+
+@pytest.mark.integration
+def test_step90_reaches_the_command_near_the_steering_bound(cob: Platform) -> None:
+    """From driving forward to driving left: every wheel turns by 90°. Without preview the
+    MPC must reach the new command within 1.2× the rest-to-rest time of a rate- and
+    acceleration-limited steering move of pi/2 (triangular profile: 2·sqrt(pi/2 / a))."""
+    n0, n1 = 50, 60
+    cmds = np.vstack([np.tile([0.5, 0.0, 0.0], (n0, 1)), np.tile([0.0, 0.5, 0.0], (n1, 1))])
+    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False))
+    run = simulate(cob, cmds, ctrl)
+    s = summarize(run)
+    assert s["violations"] == 0 and s["slip_max"] < 1e-6
+    lim = cob.limits
+    bound = 2.0 * math.sqrt((math.pi / 2) / lim.steer_accel)
+    if math.pi / 2 > lim.steer_rate**2 / lim.steer_accel:
+        bound = (math.pi / 2) / lim.steer_rate + lim.steer_rate / lim.steer_accel
+    err = np.linalg.norm((run.twist - run.cmd)[:, :2], axis=1)
+    late = np.flatnonzero(err[n0:] > 0.01 * 0.5)
+    reach = (late.max() + 1) * cob.dt if len(late) else 0.0
+    assert reach <= 1.2 * bound

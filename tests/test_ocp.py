@@ -1,0 +1,165 @@
+"""The optimal-control problem against answers known independently (short horizons)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from icmplan import Platform, estimate_twist, wheel_setpoints
+from icmplan.controllers.base import WheelState
+from icmplan.kinematics import twist_to_icm
+from icmplan.ocp import OCP, OCPSpec, Weights
+
+
+@pytest.fixture(scope="module")
+def cob() -> Platform:
+    return Platform.care_o_bot_3()
+
+
+def moving_state(platform: Platform, twist: np.ndarray) -> WheelState:
+    """Wheels set to ``twist`` and rolling steadily (rates zero)."""
+    icm = twist_to_icm(np.asarray(twist, float), platform.d_max)
+    steer, speed = wheel_setpoints(platform, icm, np.zeros(platform.n_wheels))
+    w = platform.n_wheels
+    return WheelState(np.asarray(steer), np.zeros(w), np.asarray(speed), np.zeros(w))
+
+
+def test_feasible_command_is_tracked_exactly_with_no_active_constraint(cob: Platform) -> None:
+    command = np.array([0.3, 0.1, 0.2])
+    state = moving_state(cob, command)
+    ocp = OCP(OCPSpec(cob, horizon=8))
+    res = ocp.solve(state, np.tile(command, (8, 1)))
+    assert res.success, res.status
+    np.testing.assert_allclose(res.twist, np.tile(command, (8, 1)), atol=1e-7)
+    np.testing.assert_allclose(res.steer, np.tile(state.steer, (8, 1)), atol=1e-7)
+    np.testing.assert_allclose(res.steer_rate, 0.0, atol=1e-6)
+    np.testing.assert_allclose(res.speed_rate, 0.0, atol=1e-6)
+    # No constraint is active: all inequality multipliers vanish and every bound has slack.
+    lim = cob.limits
+    assert np.max(np.abs(res.speed)) < 0.9 * lim.drive_speed
+    assert res.guess.lam_x is not None
+    np.testing.assert_allclose(res.guess.lam_x, 0.0, atol=1e-6)
+    assert res.cost == pytest.approx(0.0, abs=1e-10)
+
+
+def test_solution_agrees_on_one_icm_and_respects_limits(cob: Platform) -> None:
+    ocp = OCP(OCPSpec(cob, horizon=10))
+    state = WheelState.at_rest(cob)
+    res = ocp.solve(state, np.tile([0.4, 0.4, 0.8], (10, 1)))
+    assert res.success, res.status
+    _, slip = estimate_twist(cob, res.steer, res.speed)
+    assert np.max(slip) < 1e-8
+    lim = cob.limits
+    tol = 1.0 + 1e-7
+    assert np.max(np.abs(res.steer_rate)) <= lim.steer_rate * tol
+    assert np.max(np.abs(res.steer_accel)) <= lim.steer_accel * tol
+    assert np.max(np.abs(res.speed)) <= lim.drive_speed * tol
+    assert np.max(np.abs(res.speed_rate)) <= lim.drive_accel * tol
+    motor = res.speed + cob.radii * cob.comp_factors * res.steer_rate
+    assert np.max(np.abs(motor)) <= lim.drive_speed * tol
+
+
+def test_translation_step_gives_the_bang_bang_steering_profile(cob: Platform) -> None:
+    """From rest with the wheels along +x, a sideways command turns every wheel by pi/2: at
+    full steering acceleration, then full deceleration (the rate limit is not reached for
+    pi/2 on Care-O-bot), arriving within two steps of the time-optimal bound."""
+    n = 30
+    ocp = OCP(OCPSpec(cob, horizon=n))
+    res = ocp.solve(WheelState.at_rest(cob), np.tile([0.0, 0.3, 0.0], (n, 1)))
+    assert res.success, res.status
+    lim = cob.limits
+    dt = cob.dt
+    acc = res.steer_accel / lim.steer_accel
+    # Pure translation: all wheels parallel, so one profile.
+    np.testing.assert_allclose(res.steer, np.repeat(res.steer[:, :1], 4, axis=1), atol=1e-4)
+    s = res.steer[:, 0]
+    # Time-optimal discrete profile to pi/2: accelerate ~half the time, brake the other half.
+    t_opt = 2.0 * math.sqrt((math.pi / 2) / lim.steer_accel)
+    k_half = int(t_opt / 2 / dt)
+    np.testing.assert_allclose(acc[: k_half - 1, 0], 1.0, atol=1e-6)
+    assert np.all(acc[k_half + 1 : 2 * k_half - 1, 0] < -0.9)
+    arrive = int(np.argmax(np.abs(s - math.pi / 2) < 0.01))
+    assert arrive * dt <= 1.2 * t_opt
+    assert np.max(s) < math.pi / 2 + 0.05  # the damping keeps the overshoot small
+
+
+def test_reversing_keeps_the_wheels_and_passes_rho_through_zero(cob: Platform) -> None:
+    n = 20
+    state = moving_state(cob, np.array([0.3, 0.0, 0.0]))
+    ocp = OCP(OCPSpec(cob, horizon=n))
+    res = ocp.solve(state, np.tile([-0.3, 0.0, 0.0], (n, 1)))
+    assert res.success, res.status
+    # Cold-started, the optimiser may swing the wheels out a little and back (the reversed
+    # command is a saddle of the tracking cost in the steering direction); in the closed loop,
+    # warm-started, the shuttle steers less than 0.05 rad in total (tests/test_mpc.py).
+    assert np.max(np.abs(res.steer - state.steer)) < 0.1
+    np.testing.assert_allclose(res.steer[-1], state.steer, atol=2e-3)
+    # The wheels' speeds (and signed rho) pass through zero instead.
+    assert np.all(res.speed[0] > 0.0) and np.all(res.speed[-1] < 0.0)
+    assert res.rho[0] * res.rho[-1] < 0.0
+    assert np.max(np.abs(res.speed_rate)) <= cob.limits.drive_accel * (1 + 1e-7)
+
+
+def test_pure_rotation_and_standstill_are_regular(cob: Platform) -> None:
+    n = 10
+    ocp = OCP(OCPSpec(cob, horizon=n))
+    # Rotation in place from the wheels along +x: phi is undefined at the command.
+    res = ocp.solve(WheelState.at_rest(cob), np.tile([0.0, 0.0, 1.0], (n, 1)))
+    assert res.success, res.status
+    # Standstill command from rest: nothing moves.
+    res0 = ocp.solve(WheelState.at_rest(cob), np.zeros((n, 3)))
+    assert res0.success, res0.status
+    np.testing.assert_allclose(res0.steer, 0.0, atol=1e-9)
+    np.testing.assert_allclose(res0.speed, 0.0, atol=1e-9)
+
+
+def test_spherical_parametrisation_reaches_the_same_optimum(cob: Platform) -> None:
+    n = 8
+    state = moving_state(cob, np.array([0.3, 0.0, 0.0]))
+    cmds = np.tile([0.25, 0.1, 0.3], (n, 1))
+    a = OCP(OCPSpec(cob, horizon=n)).solve(state, cmds)
+    b = OCP(OCPSpec(cob, horizon=n, parametrisation="spherical")).solve(state, cmds)
+    assert a.success and b.success
+    assert a.cost == pytest.approx(b.cost, rel=1e-5, abs=1e-9)
+    np.testing.assert_allclose(a.steer, b.steer, atol=1e-5)
+
+
+def test_failure_returns_a_result_instead_of_raising(cob: Platform) -> None:
+    ocp = OCP(OCPSpec(cob, horizon=5, options={"max_iter": 0}))
+    res = ocp.solve(WheelState.at_rest(cob), np.tile([0.5, 0.0, 0.0], (5, 1)))
+    assert not res.success
+    assert res.steer.shape == (5, 4) and res.icm.shape == (5, 3)
+    assert "OCPResult(success=False" in repr(res)
+
+
+def test_shift_moves_stages_and_repeats_the_last(cob: Platform) -> None:
+    ocp = OCP(OCPSpec(cob, horizon=4))
+    res = ocp.solve(WheelState.at_rest(cob), np.tile([0.2, 0.0, 0.0], (4, 1)))
+    g = ocp.shift(res.guess)
+    ns = ocp.n_stage
+    np.testing.assert_array_equal(g.x[: 3 * ns], res.guess.x[ns:])
+    np.testing.assert_array_equal(g.x[3 * ns :], res.guess.x[3 * ns :])
+    assert g.lam_g is not None and len(g.lam_g) == ocp.n_g
+
+
+def test_terminal_rest_for_the_planner(cob: Platform) -> None:
+    n = 40
+    ocp = OCP(OCPSpec(cob, horizon=n, terminal="rest", weights=Weights()))
+    cmds = np.zeros((n, 3))
+    cmds[:20] = [0.3, 0.0, 0.0]
+    res = ocp.solve(WheelState.at_rest(cob), cmds)
+    assert res.success, res.status
+    np.testing.assert_allclose(res.speed[-1], 0.0, atol=1e-8)
+    np.testing.assert_allclose(res.steer_rate[-1], 0.0, atol=1e-8)
+
+
+def test_spec_validation(cob: Platform) -> None:
+    with pytest.raises(ValueError):
+        OCPSpec(cob, horizon=0)
+    with pytest.raises(ValueError):
+        OCPSpec(cob, solver="nope")  # type: ignore[arg-type]
+    spec = OCPSpec(cob)
+    assert spec.step == cob.dt
+    assert spec.to_dict()["horizon"] == 20
