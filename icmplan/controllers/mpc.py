@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -153,11 +153,10 @@ class MPCController:
         self.config = settings or MPCSettings()
         budget = self.config.budget_ms
         self.budget_ms = platform.dt * 1e3 if budget is None else float(budget)
-        spec = self.config.ocp_spec(platform)
-        if spec.solver == "ipopt" and "max_wall_time" not in spec.options:
-            # IPOPT stops at the budget instead of finishing late (the step then falls back).
-            spec = replace(spec, options={**spec.options, "max_wall_time": self.budget_ms / 1e3})
-        self.ocp = OCP(spec)
+        # IPOPT is not stopped at the budget (options={"max_wall_time": ...} would): a late
+        # solution is discarded for this step (fallback) but is the best warm start for the
+        # next, while a solve cut short leaves an iterate that makes the next one late too.
+        self.ocp = OCP(self.config.ocp_spec(platform))
         self.preview_steps = self.config.horizon if self.config.preview else 0
         try:
             self.pid = PIDController(platform, PIDSettings(**self.config.pid))
