@@ -29,13 +29,16 @@ reaches a moving target early and runs on past it at the target velocity; with
 ``Synchronization.No`` on several DoFs it applies the minimum duration only to the slowest one,
 so ``synchronize="none"`` uses one Ruckig instance per DoF.)
 
-A controller's output that moves is never "reached": Ruckig re-plans every period. A target
-state that the one-period plan cannot reach is often one that Ruckig can only realise by a
-detour (overshooting and coming back to meet the stale target at its velocity), although the
-real target moves on. Such a step is planned a second time, towards the raw setpoints
-extrapolated along their rates ``settings.lookahead`` periods ahead, with that horizon as the
-minimum duration, and the plan whose next state is nearer the raw setpoint is taken (counted
-as ``replans``).
+A controller's output that moves is never "reached": Ruckig re-plans every period. When the
+one-period plan does not land on the raw setpoint (it is out of reach within the limits), a
+second plan is tried towards the raw angles *at rest* (target steering rates and all target
+accelerations 0; drive speeds as before), and the plan whose next state is nearer the raw
+setpoint is taken (counted as ``replans``). Under time synchronisation a DoF that has to wait
+for a slower one (a drive limited by its jerk, say) would otherwise back up to take a run-up
+to the target's rate, and a stale target state can often only be met by a detour
+(overshooting and coming back to meet it at its velocity) although the real target has moved
+on. (A third plan, towards the raw stream extrapolated a few periods ahead, was measured too
+and added nothing once the rates are estimated consistently.)
 
 Rate estimates
 --------------
@@ -147,16 +150,16 @@ class SmoothingSettings:
         ``"controller"`` (default) or ``"estimate"``.
     estimate : Estimate
         ``"cubic"`` (default) or ``"quadratic"`` rate estimates of the raw stream.
-    lookahead : int
-        Horizon, periods, of the second plan tried when the one-period plan does not land on
-        the raw setpoint; 0: no second plan.
+    rest_plan : bool
+        When the one-period plan does not land on the raw setpoint, also try the plan towards
+        the raw angles at rest and keep the nearer next state (default True).
     """
 
     synchronize: Synchronize = "time"
     grouping: Grouping = "joint"
     icm: IcmSource = "controller"
     estimate: Estimate = "cubic"
-    lookahead: int = 4
+    rest_plan: bool = True
 
     def __post_init__(self) -> None:
         if self.synchronize not in _SYNC:
@@ -169,10 +172,8 @@ class SmoothingSettings:
             raise ValueError(f"icm must be 'controller' or 'estimate', got {self.icm!r}")
         if self.estimate not in ("cubic", "quadratic"):
             raise ValueError(f"estimate must be 'cubic' or 'quadratic', got {self.estimate!r}")
-        if isinstance(self.lookahead, bool) or not isinstance(self.lookahead, int):
-            raise ValueError(f"lookahead must be an integer, got {self.lookahead!r}")
-        if self.lookahead < 0 or self.lookahead == 1:
-            raise ValueError(f"lookahead must be 0 or at least 2 periods, got {self.lookahead}")
+        if not isinstance(self.rest_plan, bool):
+            raise ValueError(f"rest_plan must be True or False, got {self.rest_plan!r}")
 
 
 @dataclass(frozen=True)
@@ -184,7 +185,7 @@ class SmoothingStats:
     steps : int
         Calls of ``step``.
     replans : int
-        Steps that took the ``lookahead`` plan.
+        Steps that took the at-rest plan instead of the one-period plan.
     ruckig_errors : int
         Ruckig calls that failed (error result, exception, non-finite or out-of-limit output).
     unsynchronized : int
@@ -536,12 +537,8 @@ class RuckigSmoother:
 
     def _targets(
         self, steer: list[float], speed: list[float]
-    ) -> tuple[list[float], list[float], list[float], list[bool]]:
-        """Target position, velocity and acceleration of every DoF for the one-period plan.
-
-        Also returns, per DoF, whether the raw stream is within the limits there (the rates are
-        estimates, not a jump), i.e. whether the target may be extrapolated along them.
-        """
+    ) -> tuple[list[float], list[float], list[float]]:
+        """Target position, velocity and acceleration of every DoF for the one-period plan."""
         w, dt = self._w, self._dt
         vs, as_, js = self._vmax[0], self._amax[0], self._jmax[0]
         vd, ad, jd = self._vmax[w], self._amax[w], self._jmax[w]
@@ -556,7 +553,6 @@ class RuckigSmoother:
         p_t = list(steer) + [0.0] * w
         v_t = [0.0] * (2 * w)
         a_t = [0.0] * (2 * w)
-        smooth = [False] * (2 * w)
         for i in range(w):
             # Differences of the raw angles, newest first: d2 = s_k − s_{k−1}, ...
             d2 = steer[i] - s1[i]
@@ -582,7 +578,6 @@ class RuckigSmoother:
             else:  # of the quadratic through the last three
                 rate = (3.0 * d2 - d1) * 0.5 * idt
                 acc = (d2 - d1) * idt2
-            smooth[i] = ok
             rate = vs_in if rate > vs_in else (-vs_in if rate < -vs_in else rate)
             room = vs - (rate if rate >= 0.0 else -rate)
             lim = math.sqrt(2.0 * js * room) * _INSIDE if room > 0.0 else 0.0
@@ -604,7 +599,6 @@ class RuckigSmoother:
                 acc = (11.0 * e2 - 7.0 * e1 + 2.0 * e0) * idt / 6.0
             else:
                 acc = (3.0 * e2 - e1) * 0.5 * idt
-            smooth[w + i] = ok
             vel = speed[i]
             vel = vd_in if vel > vd_in else (-vd_in if vel < -vd_in else vel)
             room = vd - (vel if vel >= 0.0 else -vel)
@@ -612,21 +606,7 @@ class RuckigSmoother:
             lim = ad_in if lim > ad_in else lim
             v_t[w + i] = vel
             a_t[w + i] = lim if acc > lim else (-lim if acc < -lim else acc)
-        return p_t, v_t, a_t, smooth
-
-    def _extrapolated(
-        self, p_t: list[float], v_t: list[float], a_t: list[float], smooth: list[bool], h: float
-    ) -> _State:
-        """The target moved ``h`` further along its rates, where they are estimates."""
-        p2, v2, a2 = list(p_t), list(v_t), list(a_t)
-        for i in range(2 * self._w):
-            if smooth[i]:
-                vmax = self._vmax[i]
-                v = _clip(v_t[i] + a_t[i] * h, vmax * _INSIDE)
-                p2[i] = p_t[i] + (v_t[i] + 0.5 * a_t[i] * h) * h
-                v2[i] = v
-                a2[i] = _consistent_accel(v, a_t[i], vmax, self._jmax[i])
-        return p2, v2, a2
+        return p_t, v_t, a_t
 
     def _plan_all(
         self,
@@ -670,17 +650,18 @@ class RuckigSmoother:
         return c
 
     def _advance(
-        self, p_t: list[float], v_t: list[float], a_t: list[float], smooth: list[bool]
+        self, p_t: list[float], v_t: list[float], a_t: list[float]
     ) -> tuple[str, float, bool]:
         """One period towards the target; returns (result, duration, replan)."""
         dt = self._dt
-        n_ahead = self.settings_.lookahead
         try:
             result, duration, new = self._plan_all(p_t, v_t, a_t, dt)
             replan = False
-            if n_ahead >= 2 and duration > dt * (1.0 + 1e-6):
-                p2, v2, a2 = self._extrapolated(p_t, v_t, a_t, smooth, (n_ahead - 1) * dt)
-                r2, d2, new2 = self._plan_all(p2, v2, a2, n_ahead * dt)
+            if duration > dt * (1.0 + 1e-6) and self.settings_.rest_plan:
+                # Out of reach: also try the raw angles at rest, keep the nearer next state.
+                w = self._w
+                rest_v = [0.0] * w + v_t[w:]
+                r2, d2, new2 = self._plan_all(p_t, rest_v, [0.0] * (2 * w), dt)
                 if self._cost(new2, p_t, v_t) < self._cost(new, p_t, v_t):
                     result, duration, new, replan = r2, d2, new2, True
                     self._replans += 1

@@ -313,6 +313,28 @@ def test_time_synchronisation_makes_steering_and_drive_arrive_together(
         assert all(k < k_steer - 3 for k in k_drive)
 
 
+@pytest.mark.parametrize("rest_plan", [True, False])
+def test_a_steering_that_waits_for_a_slow_drive_does_not_back_up(rest_plan: bool) -> None:
+    """Wheel 0 sets off at 6 rad/s while every drive steps to 0.6 m/s (≈0.4 s at its jerk).
+
+    Time-synchronised, the steering must wait for the drives; towards a target passed at the
+    raw rate that wait is a back-up for a run-up, unless the at-rest plan is tried too.
+    """
+    n = 40
+    t = np.arange(1, n + 1) * DT
+    steer = np.zeros((n, 4))
+    steer[:, 0] = np.minimum(6.0 * np.clip(t - 0.2, 0.0, None), 1.5)
+    speed = np.zeros((n, 4))
+    speed[4:] = 0.6
+    cfg = SmoothingSettings(rest_plan=rest_plan)
+    out_s, _, sm, _ = run_stream(COB, steer, speed, cfg, WheelState.at_rest(COB))
+    if rest_plan:
+        assert np.min(out_s[:, 0]) >= -1e-9
+        assert sm.stats.replans > 0
+    else:
+        assert np.min(out_s[:, 0]) < -1e-3
+
+
 def test_synchronisation_adds_less_slip_on_a_turn() -> None:
     """A low-passed turn from driving forward to turning on the spot (wheels turn unevenly)."""
     t = np.arange(1, 300) * DT
@@ -447,7 +469,7 @@ def test_setpoint_fields_icm_and_info() -> None:
 
 
 def test_settings_repr_stats_and_misuse() -> None:
-    sm = RuckigSmoother(COB, SmoothingSettings(synchronize="phase", lookahead=0))
+    sm = RuckigSmoother(COB, SmoothingSettings(synchronize="phase", rest_plan=False))
     assert "phase" in repr(sm) and sm.settings()["synchronize"] == "phase"
     with pytest.raises(RuntimeError):
         sm.step(Setpoint(np.zeros(4), np.zeros(4), np.zeros(3)), WheelState.at_rest(COB))
@@ -469,9 +491,7 @@ def test_settings_repr_stats_and_misuse() -> None:
         {"grouping": "both"},
         {"icm": "fit"},
         {"estimate": "linear"},
-        {"lookahead": 1},
-        {"lookahead": -2},
-        {"lookahead": 2.5},
+        {"rest_plan": 1},
     ],
 )
 def test_bad_settings_are_refused(kwargs: dict[str, Any]) -> None:
