@@ -106,6 +106,18 @@ def _parser() -> argparse.ArgumentParser:
     )
     cmp_.set_defaults(func=_cmd_compare)
 
+    plan = sub.add_parser(
+        "plan", help="offline plan: a whole command profile, or minimum time pose to pose"
+    )
+    plan.add_argument("scenario", help="problems/*.toml ([commands] or [poses]) or a CSV file")
+    _add_platform(plan)
+    plan.add_argument("--out", type=Path, help="plan run file to write (.npz)")
+    plan.add_argument("--json", type=Path, help="summary to write (.json)")
+    plan.add_argument(
+        "--figures", type=Path, help="directory for the figures (path, steering, drive)"
+    )
+    plan.set_defaults(func=_cmd_plan)
+
     bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
     bench.add_argument(
         "--horizon", type=int, nargs="+", default=[10, 20, 40], help="horizons (default: 10 20 40)"
@@ -125,6 +137,79 @@ def _parser() -> argparse.ArgumentParser:
     _add_platform(bench)
     bench.set_defaults(func=_cmd_bench)
     return parser
+
+
+class _SolveProgress:
+    """Progress of the planner's solves on stderr (a terminal only)."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.start = time.perf_counter()
+        self.enabled = sys.stderr.isatty()
+        self.drawn = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.enabled:
+            elapsed = time.perf_counter() - self.start
+            sys.stderr.write(f"\r{self.label}: solve {done}/{total}, {elapsed:5.1f} s")
+            sys.stderr.flush()
+            self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            sys.stderr.write("\n")
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from icmplan.planner import plan
+    from icmplan.platform import load_platform
+    from icmplan.runfile import check_writable, format_summary, write_summary_json
+    from icmplan.scenario import load_scenario
+
+    platform = load_platform(args.platform)
+    scenario = load_scenario(args.scenario)
+    for path in (args.out, args.json):
+        if path is not None:
+            check_writable(path)
+    figure_paths = []
+    if args.figures is not None:
+        try:
+            args.figures.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--figures: cannot create {args.figures} ({exc.strerror})") from None
+        figure_paths = [args.figures / f"plan_{n}.png" for n in ("path", "steering", "drive")]
+        for path in figure_paths:
+            check_writable(path)
+    progress = _SolveProgress(f"plan {scenario.name}")
+    try:
+        result = plan(platform, scenario, progress=progress)
+    finally:
+        progress.close()
+    summary = result.summary()
+    if args.json is not None:
+        write_summary_json(summary, args.json)
+    if result.run is None:
+        print(f"icmplan: no plan: {result.message}", file=sys.stderr)
+        return 1
+    if args.out is not None:
+        result.run.save(args.out)
+    if figure_paths:
+        from icmplan import plots
+
+        figs = (
+            plots.path_figure([result.run], ["plan"], title=f"{scenario.name}: plan"),
+            plots.steering_figure([result.run], platform, ["plan"]),
+            plots.drive_figure([result.run], platform, ["plan"]),
+        )
+        for fig, path in zip(figs, figure_paths, strict=True):
+            plots.save(fig, path)
+    print(format_summary([("plan", summary)]))
+    extra = f", baseline {result.baseline_duration:.3f} s" if result.baseline_duration else ""
+    print(
+        f"plan: {result.status} ({result.message}); duration {result.duration:.3f} s{extra}; "
+        f"{result.solves} solves, {result.iterations} iterations, {result.solve_time:.2f} s"
+    )
+    return 0 if result.success else 1
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -194,7 +279,14 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     platform = load_platform(args.platform)
     scenario = load_scenario(args.scenario)
-    if scenario.is_pose_task:
+    plan = None
+    if args.reference is not None:
+        from icmplan.runfile import load_run
+
+        if args.controller != "mpc":
+            raise InputError("--reference: only the mpc controller follows a plan")
+        plan = load_run(args.reference)
+    elif scenario.is_pose_task:
         raise InputError(
             f"{args.scenario}: a [poses] task has no commands to simulate; "
             "plan it with 'icmplan plan' and run the plan with 'icmplan sim --reference'"
@@ -202,16 +294,14 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
-    _, commands = scenario.sample(platform.dt)
+    initial_steer = scenario.initial_steer
     preview = None
-    if args.reference is not None:
-        from icmplan.runfile import load_run
-
-        if args.controller != "mpc":
-            raise InputError("--reference: only the mpc controller follows a plan")
-        plan = load_run(args.reference)
+    if plan is not None:  # the plan's twist is the command, previewed; start where it starts
         commands = np.asarray(plan.twist)
         preview = commands
+        initial_steer = tuple(float(a) for a in plan.initial_steer)
+    else:
+        _, commands = scenario.sample(platform.dt)
     controller = make_controller(args.controller, platform)
     smoother = None
     if args.smooth:
@@ -224,7 +314,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             platform,
             commands,
             controller,
-            initial_steer=scenario.initial_steer,
+            initial_steer=initial_steer,
             smoother=smoother,
             scenario=scenario.name,
             preview=preview,
@@ -238,6 +328,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.json is not None:
         write_summary_json(summary, args.json)
     print(format_summary([(args.controller, summary)]))
+    if plan is not None:
+        gap = np.asarray(run.pose[-1]) - np.asarray(plan.pose[-1])
+        print(
+            f"final pose vs plan: {1e3 * float(np.hypot(gap[0], gap[1])):.2f} mm, "
+            f"{1e3 * abs(float(gap[2])):.2f} mrad"
+        )
     return 0
 
 
