@@ -52,9 +52,13 @@ condition (``terminal="rest"``: wheels stopped, speeds zero at the end).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import shutil
+import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
@@ -133,6 +137,26 @@ FATROP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
     {"print_level": 0, "tol": 1e-8, "max_iter": 200}
 )
 
+#: sqpmethod options (the fast option): exact-Hessian SQP whose QPs are solved by HPIPM with
+#: the OCP's stage structure (a Riccati recursion; see notes/mpc.md). Warm-started from the
+#: shifted previous solution it converges in 1–3 iterations; ``max_iter`` bounds the time of a
+#: hard step (a step that does not converge falls back in the MPC). ``qpsol_options`` given in
+#: ``OCPSpec.options`` are merged into the defaults below.
+SQP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "qpsol": "hpipm",
+        "print_header": False,
+        "print_iteration": False,
+        "print_status": False,
+        "max_iter": 8,
+        # HPIPM's QP accuracy (~1e-8) floors the dual infeasibility at ~1e-7; the primal
+        # tolerance is the one that matters for the limits and the slip.
+        "tol_du": 1e-6,
+        "tol_pr": 1e-9,
+    }
+)
+HPIPM_DEFAULTS: Mapping[str, Any] = MappingProxyType({"iter_max": 50})
+
 
 @dataclass(frozen=True)
 class OCPSpec:
@@ -147,9 +171,12 @@ class OCPSpec:
         Grid step, s; None = the platform's control period.
     weights : Weights
     solver : "ipopt" | "fatrop" | "sqpmethod"
-        IPOPT is the default and the reference.
+        IPOPT is the default and the reference. ``sqpmethod`` is the fast option: SQP with a
+        Gauss-Newton Hessian and HPIPM on the stage structure (``SQP_DEFAULTS``).
     options : mapping
-        Solver options overriding the defaults (IPOPT: ``IPOPT_DEFAULTS``).
+        Solver options overriding the defaults (IPOPT: ``IPOPT_DEFAULTS``; sqpmethod:
+        ``SQP_DEFAULTS``, plus ``qpsol_options`` merged into the HPIPM ones, and
+        ``gauss_newton=False`` for the exact Hessian).
     parametrisation : "unit" | "spherical"
         ICM direction as a unit 3-vector (default) or as (phi, theta).
     lateral_accel : float or None
@@ -339,6 +366,7 @@ class OCP:
         ubg: list[float] = []
         eq: list[bool] = []
         cost = 0
+        resid: list[Any] = []
         ng_stage: list[int] = []
 
         big = 1e3
@@ -401,6 +429,12 @@ class OCP:
             cost += wts.steer_accel * ca.sumsqr(alpha) + wts.drive_accel * ca.sumsqr(beta)
             cost += wts.lateral * ca.sumsqr(v_k * r_k) / lim.drive_accel**2
             cost += wts.steer_rate * ca.sumsqr(r_k) / lim.steer_rate**2
+            # The same cost as a sum of squares (Gauss-Newton Hessian of the fast option).
+            resid.append(math.sqrt(wts.track) * ca.sqrt(nrm[k]) * err)
+            resid.append(math.sqrt(wts.steer_accel) * alpha)
+            resid.append(math.sqrt(wts.drive_accel) * beta)
+            resid.append(math.sqrt(wts.lateral) / lim.drive_accel * v_k * r_k)
+            resid.append(math.sqrt(wts.steer_rate) / lim.steer_rate * r_k)
 
             xs.append(xnext)
             sb = 1e4  # steering angle itself is unbounded (continuous); keep finite for fatrop
@@ -426,14 +460,6 @@ class OCP:
         self.n_g = g.numel()
 
         opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False}
-        if spec.jit:
-            opts.update(
-                {
-                    "jit": True,
-                    "compiler": "shell",
-                    "jit_options": {"flags": ["-O2"], "verbose": False},
-                }
-            )
         if spec.solver == "ipopt":
             opts["ipopt"] = {**IPOPT_DEFAULTS, **spec.options}
         elif spec.solver == "fatrop":
@@ -451,23 +477,53 @@ class OCP:
                 }
             )
         else:
-            sqp = {
-                "qpsol": "qrqp",
-                "qpsol_options": {
-                    "print_iter": False,
-                    "print_header": False,
-                    "error_on_fail": False,
-                },
-                "print_header": False,
-                "print_iteration": False,
-                "print_status": False,
-                "max_iter": 50,
-                "tol_du": 1e-8,
-                "tol_pr": 1e-9,
-            }
-            sqp.update(spec.options)
+            sqp = {**SQP_DEFAULTS, **spec.options}
+            qpo: dict[str, Any] = {"error_on_fail": False}
+            if sqp["qpsol"] == "hpipm":
+                # The stage layout of the module docstring is HPIPM's: [x0 u0 x1 u1 ...] with
+                # x0 empty (the measured state is a parameter), rows [gap0 con0 gap1 con1 ...].
+                qpo.update(
+                    {
+                        "N": n,
+                        "nx": [0] + [self.nx] * n,
+                        "nu": [self.nu] * n + [0],
+                        "ng": ng_stage,
+                        "hpipm": dict(HPIPM_DEFAULTS),
+                    }
+                )
+            elif sqp["qpsol"] == "qrqp":
+                qpo.update({"print_iter": False, "print_header": False})
+            if (
+                sqp.pop("gauss_newton", True)
+                and sqp.get("hessian_approximation") != "limited-memory"
+            ):
+                # Gauss-Newton Hessian 2·JᵀJ of the residuals: positive semidefinite, so every
+                # QP is convex (the exact Lagrangian Hessian is indefinite near rho = 0 and
+                # HPIPM's steps then blow up the multipliers).
+                r = ca.vertcat(*resid)
+                jr = ca.jacobian(r, x)
+                lam_f = ca.SX.sym("lam_f")
+                lam_g = ca.SX.sym("lam_g", g.numel())
+                hgn = 2.0 * lam_f * ca.mtimes(jr.T, jr)
+                sqp["hess_lag"] = ca.Function(
+                    "hess_gn",
+                    [x, params, lam_f, lam_g],
+                    [hgn],
+                    ["x", "p", "lam:f", "lam:g"],
+                    ["hess:gamma:x:x"],
+                )
+            user_qpo = dict(spec.options.get("qpsol_options", {}))
+            if "hpipm" in user_qpo and "hpipm" in qpo:
+                user_qpo["hpipm"] = {**qpo["hpipm"], **user_qpo["hpipm"]}
+            qpo.update(user_qpo)
+            sqp["qpsol_options"] = qpo
             opts.update(sqp)
-        self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+        if spec.jit:
+            with _jit_workdir() as tmp:
+                opts.update(_jit_options(tmp))
+                self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+        else:
+            self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
         # Index arrays into the decision vector.
         base = np.arange(n) * self.n_stage
         self._i_alpha = base[:, None] + np.arange(w)
@@ -736,6 +792,43 @@ class OCP:
             f"OCP(solver={s.solver!r}, horizon={s.horizon}, dt={s.step:g}, "
             f"parametrisation={s.parametrisation!r}, n_x={self.n_x}, n_g={self.n_g})"
         )
+
+
+# ---------------------------------------------------------------------- JIT
+@contextlib.contextmanager
+def _jit_workdir() -> Iterator[str]:
+    """A private temporary directory, also the working directory while CasADi compiles.
+
+    CasADi's JIT writes ``<jit_name>*.c`` into the *current* directory even when the shell
+    compiler is given another ``directory`` (nlpsol in casadi 3.8), and the shell compiler's
+    ``tmp_casadi_compiler_shell*.o/.so`` by default too, leaving files in the user's working
+    directory. Everything goes here instead and is removed after the build: the compiled
+    library stays mapped once loaded. (The working directory is process-wide: do not build
+    a JIT OCP concurrently with code that depends on the current directory.)
+    """
+    tmp = tempfile.mkdtemp(prefix="icmplan_jit_")
+    try:
+        with contextlib.chdir(tmp):
+            yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _jit_options(tmp: str) -> dict[str, Any]:
+    """CasADi options: JIT-compile the NLP's functions with gcc -O2 inside ``tmp``."""
+    return {
+        "jit": True,
+        "jit_name": "icmplan_ocp",
+        "jit_temp_suffix": True,
+        "jit_cleanup": False,  # the directory is removed as a whole
+        "compiler": "shell",
+        "jit_options": {
+            "flags": ["-O2"],
+            "verbose": False,
+            "directory": tmp + os.sep,
+            "cleanup": False,
+        },
+    }
 
 
 # ---------------------------------------------------------------------- numpy helpers

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,3 +165,31 @@ def test_spec_validation(cob: Platform) -> None:
     spec = OCPSpec(cob)
     assert spec.step == cob.dt
     assert spec.to_dict()["horizon"] == 20
+
+
+def test_sqpmethod_with_hpipm_reaches_the_ipopt_optimum(cob: Platform) -> None:
+    """The fast option (Gauss-Newton SQP, HPIPM on the stage structure) solves the same OCP."""
+    n = 8
+    state = moving_state(cob, np.array([0.3, 0.0, 0.0]))
+    cmds = np.tile([0.25, 0.1, 0.3], (n, 1))
+    a = OCP(OCPSpec(cob, horizon=n)).solve(state, cmds)
+    sqp = OCP(OCPSpec(cob, horizon=n, solver="sqpmethod", options={"max_iter": 30}))
+    b = sqp.solve(state, cmds)
+    assert a.success and b.success, b.status
+    assert a.cost == pytest.approx(b.cost, rel=1e-6, abs=1e-9)
+    np.testing.assert_allclose(a.steer, b.steer, atol=1e-5)
+    # Warm-started from its own shifted solution it converges in a few iterations.
+    c = sqp.solve(state, cmds, sqp.shift(b.guess, 0))
+    assert c.success and c.iterations <= 3
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="JIT needs gcc")
+def test_jit_leaves_the_working_directory_clean(
+    cob: Platform, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    ocp = OCP(OCPSpec(cob, horizon=2, jit=True))
+    res = ocp.solve(WheelState.at_rest(cob), np.tile([0.2, 0.0, 0.0], (2, 1)))
+    assert res.success, res.status
+    assert list(tmp_path.iterdir()) == []
+    assert Path.cwd() == tmp_path
