@@ -4,17 +4,19 @@ Prints
 
 * the wall time of one ``RuckigSmoother.step`` (all 4 wheels: 8 DoFs together), median and
   95th percentile over the steps of a run, each the median over repeats, for every
-  synchronisation choice (and the split grouping: steering and drive in two instances);
+  synchronisation choice, the split grouping (steering and drive in two instances) and the
+  default without its at-rest plan;
 * the slip that smoothing adds, open loop: setpoint streams made with
   ``kinematics.wheel_setpoints`` from smooth ICM trajectories (a slalom, a 90° turn and a turn
   onto the spot, each with a low-passed command) and from the bundled scenarios' commands
   (raw, and low-passed in Cartesian and in spherical ICM space); slip = least-squares residual
   of ``estimate_twist`` of the smoothed setpoints minus that of the raw ones, mm/s, mean over
   the steps and max;
-* the same in closed loop (``icmplan.sim.simulate`` on every bundled command scenario):
-  ``slip_rms`` of the run with smoothing minus without, mean and max over scenarios, with the
-  number of limit violations, for the ``pid`` and ``spherical`` controllers (``--mpc`` adds
-  the MPC, which takes minutes).
+* per controller (``pid`` and ``spherical``; ``--mpc`` adds the MPC, which takes many
+  minutes), on every bundled command scenario: its own setpoints (the run without smoothing)
+  smoothed open loop, and the closed loop (``icmplan.sim.simulate``): ``slip_rms`` of the run
+  with smoothing minus without, mean and max over scenarios, with the limit violations and
+  the change of ``tracking_rms``.
 
 ``--quick`` is a smoke run (a few seconds): one repeat, the synthetic streams only.
 
@@ -49,6 +51,7 @@ CHOICES: list[tuple[str, SmoothingSettings]] = [
     ("time_if_necessary", SmoothingSettings(synchronize="time_if_necessary")),
     ("none", SmoothingSettings(synchronize="none")),
     ("time, split", SmoothingSettings(synchronize="time", grouping="split")),
+    ("time, no rest plan", SmoothingSettings(synchronize="time", rest_plan=False)),
 ]
 
 
@@ -93,6 +96,7 @@ def setpoints(platform: Platform, icms: np.ndarray, steer0: Any = None) -> tuple
 
 
 def synthetic_streams(platform: Platform) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Smooth ICM trajectories (names start with "S:"), low-passed in twist or ICM space."""
     dt, d = platform.dt, platform.d_max
     t = np.arange(1, round(14 / dt) + 1) * dt
     slalom = np.stack(
@@ -103,10 +107,10 @@ def synthetic_streams(platform: Platform) -> dict[str, tuple[np.ndarray, np.ndar
     turn90 = np.where((t < 3)[:, None], [0.5, 0.0, 0.0], [0.0, 0.5, 0.0]) * ramp
     spot = np.where((t < 3)[:, None], [0.4, 0.0, 0.0], [0.0, 0.0, 1.2]) * ramp
     return {
-        "slalom, lp": setpoints(platform, twist_to_icm(lowpass(slalom, dt, 0.2), d)),
-        "turn 90°, lp": setpoints(platform, twist_to_icm(lowpass(turn90, dt, 0.3), d)),
-        "turn 90°, lp icm": setpoints(platform, lowpass_icm(turn90, platform, 0.3)),
-        "onto the spot, lp": setpoints(platform, twist_to_icm(lowpass(spot, dt, 0.3), d)),
+        "S: slalom, lp": setpoints(platform, twist_to_icm(lowpass(slalom, dt, 0.2), d)),
+        "S: turn 90°, lp": setpoints(platform, twist_to_icm(lowpass(turn90, dt, 0.3), d)),
+        "S: turn 90°, lp icm": setpoints(platform, lowpass_icm(turn90, platform, 0.3)),
+        "S: onto the spot, lp": setpoints(platform, twist_to_icm(lowpass(spot, dt, 0.3), d)),
     }
 
 
@@ -175,7 +179,7 @@ def open_loop(platform: Platform, streams: dict[str, tuple[np.ndarray, np.ndarra
         "Slip added by smoothing, open loop (estimate_twist residual, smoothed minus raw), "
         "mm/s, mean / max over the steps:"
     )
-    print(f"  {'stream':30s}" + "".join(f"{lab:>18s}" for lab in labels))
+    print(f"  {'stream':30s}" + "".join(f"{lab:>20s}" for lab in labels))
     totals: dict[str, list[tuple[float, float]]] = {lab: [] for lab in labels}
     for name, (steer, speed) in streams.items():
         _, raw = estimate_twist(platform, steer, speed)
@@ -185,49 +189,93 @@ def open_loop(platform: Platform, streams: dict[str, tuple[np.ndarray, np.ndarra
             _, res = estimate_twist(platform, s, v)
             added = (res - raw) * 1e3
             totals[label].append((float(np.mean(added)), float(np.max(added))))
-            row += f"{np.mean(added):10.2f} /{np.max(added):6.1f}"
+            row += f"{np.mean(added):12.2f} /{np.max(added):6.1f}"
             assert sm.stats.fallbacks == 0, (name, label, sm.stats)
         print(row)
     row = f"  {'all streams':30s}"
     for label in labels:
         a = np.array(totals[label])
-        row += f"{a[:, 0].mean():10.2f} /{a[:, 1].max():6.1f}"
+        row += f"{a[:, 0].mean():12.2f} /{a[:, 1].max():6.1f}"
     print(row)
     print()
 
 
+def controller(name: str, platform: Platform) -> Any:
+    # The MPC with a generous budget: its optimiser's own output every step, not the PID
+    # fallback it takes when a solve overruns the period (which depends on the machine).
+    return make_controller(name, platform, **({"budget_ms": 1000.0} if name == "mpc" else {}))
+
+
 def closed_loop(platform: Platform, controllers: list[str], scenarios: list[Any]) -> None:
-    picks = [c for c in CHOICES if c[0] in ("time", "none", "time, split")]
+    """Per controller: its own setpoints (run without smoothing) smoothed open loop, and the
+    closed loop with smoothing against without."""
+    picks = [c for c in CHOICES if c[0] in ("time", "none", "time, split", "time, no rest plan")]
+    head = "".join(f"{lab:>24s}" for lab, _ in picks)
     print(
-        "Closed loop (sim.simulate, every bundled command scenario): slip_rms with smoothing "
-        "minus without, mm/s, mean / max over scenarios; violations without -> with:"
+        "Each controller on every bundled command scenario (sim.simulate), mm/s, mean / max "
+        "over scenarios:"
     )
-    print(f"  {'controller':12s}{'slip_rms off':>14s}" + "".join(f"{lab:>26s}" for lab, _ in picks))
+    print(
+        "  open: its setpoints from the run without smoothing, smoothed; mean over the steps of "
+        "the slip added"
+    )
+    print(
+        "  closed: slip_rms of the run with smoothing minus without; [violations without -> "
+        "with, tracking_rms added m/s]"
+    )
+    print(f"  {'controller':18s}" + head)
     for ctrl in controllers:
         base = {}
         viol_off = 0
+        track_off = {}
+        open_rows: dict[str, list[tuple[float, float]]] = {lab: [] for lab, _ in picks}
         for name, cmd, steer0 in scenarios:
-            s = summarize(
-                simulate(platform, cmd, make_controller(ctrl, platform), initial_steer=steer0)
-            )
+            run0 = simulate(platform, cmd, controller(ctrl, platform), initial_steer=steer0)
+            s = summarize(run0)
             base[name] = s["slip_rms"]
+            track_off[name] = s["tracking_rms"]
             viol_off += s["violations"]
-        row = f"  {ctrl:12s}{np.mean(list(base.values())) * 1e3:14.2f}"
+            _, raw = estimate_twist(platform, run0.steer, run0.wheel_speed)
+            for lab, cfg in picks:
+                sm = RuckigSmoother(platform, cfg)
+                state = WheelState.at_rest(platform, 0.0 if steer0 is None else steer0)
+                sm.reset(state)
+                icm = np.zeros(3)
+                outs = [
+                    sm.step(Setpoint(run0.steer[k], run0.wheel_speed[k], icm), state)
+                    for k in range(len(cmd))
+                ]
+                _, res = estimate_twist(
+                    platform, np.array([o.steer for o in outs]), np.array([o.speed for o in outs])
+                )
+                added = (res - raw) * 1e3
+                open_rows[lab].append((float(np.mean(added)), float(np.max(added))))
+        row = f"  {ctrl + ', open':18s}"
+        for lab, _ in picks:
+            a = np.array(open_rows[lab])
+            row += f"{a[:, 0].mean():14.2f} /{a[:, 1].max():7.1f}"
+        print(row)
+        row = f"  {ctrl + ', closed':18s}"
+        extra = []
         for _, cfg in picks:
-            added, viol = [], 0
+            added, viol, track = [], 0, []
             for name, cmd, steer0 in scenarios:
                 run = simulate(
                     platform,
                     cmd,
-                    make_controller(ctrl, platform),
+                    controller(ctrl, platform),
                     initial_steer=steer0,
                     smoother=RuckigSmoother(platform, cfg),
                 )
                 s = summarize(run)
                 added.append((s["slip_rms"] - base[name]) * 1e3)
+                track.append(s["tracking_rms"] - track_off[name])
                 viol += s["violations"]
-            row += f"{np.mean(added):9.2f} /{np.max(added):6.2f}  ({viol_off:3d}->{viol:d})"
+            row += f"{np.mean(added):14.2f} /{np.max(added):7.2f}"
+            extra.append(f"[{viol_off}->{viol}, {np.mean(track):+.3f}]")
         print(row)
+        print(f"  {'':18s}" + "".join(f"{x:>24s}" for x in extra))
+        print(f"  {'':18s}(slip_rms without smoothing: {np.mean(list(base.values())) * 1e3:.2f})")
     print()
 
 
