@@ -12,8 +12,9 @@ control period ``dt = platform.dt``. Every wheel contributes two degrees of free
 By default all ``2·W`` DoFs are one Ruckig instance (``per_dof_control_interface``) with time
 synchronisation: steering and drive of every wheel reach their targets at the same instant, so
 when one wheel's steering is held back by its limits, the other DoFs are slowed with it and the
-wheels stay closer to one ICM. On the bundled scenarios in closed loop this adds about half the
-slip of smoothing every DoF on its own (``scripts/bench_smoothing.py`` prints the numbers).
+wheels stay closer to one ICM. In closed loop on the bundled scenarios smoothing then adds
+0.1–0.4 mm/s to the slip RMS (PID, spherical filter, MPC), against 0.7–1.0 mm/s with every
+DoF smoothed on its own (``scripts/bench_smoothing.py`` prints the numbers).
 
 The online loop
 ---------------
@@ -142,7 +143,8 @@ class SmoothingSettings:
     ----------
     synchronize : Synchronize
         Ruckig's synchronisation of the DoFs. Default ``"time"``: on the bundled scenarios
-        it adds about half the slip of ``"none"`` (``"phase"`` behaves as ``"time"`` online).
+        it adds a quarter to a half of the slip that ``"none"`` adds (``"phase"`` behaves as
+        ``"time"`` online; ``"time_if_necessary"`` a little worse).
     grouping : Grouping
         ``"joint"`` (default: steering and drive synchronised with each other, which is what
         keeps the slip low) or ``"split"``.
