@@ -73,6 +73,12 @@ Failures
 
 The measured ``state`` is used by ``reset`` only: the wheel modules execute a feasible stream
 exactly, so the smoother's own output is the state Ruckig needs.
+
+In closed loop a controller that plans from the measured state without knowing the jerk limits
+sees wheels that lag its plan by about one jerk ramp. The MPC (rates and accelerations bounded,
+jerk not) then keeps its slip below 1 mm/s RMS on the bundled scenarios but turns its wheels
+more slowly (tracking RMS up by about 0.1 m/s); a jerk bound in its problem would let its
+setpoints pass unchanged.
 """
 
 from __future__ import annotations
