@@ -29,6 +29,7 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self.start = time.perf_counter()
         self.drawn = False
+        self.last = -1.0
         self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
 
     def __call__(self, k: int, n: int) -> None:
@@ -37,8 +38,9 @@ class Progress:
         elapsed = time.perf_counter() - self.start
         if elapsed < self.delay and not self.drawn:
             return
-        if k < n - 1 and k % 10:
+        if k < n - 1 and elapsed - self.last < 0.1:
             return
+        self.last = elapsed
         frac = (k + 1) / max(n, 1)
         width = 30
         bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
@@ -139,27 +141,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _SolveProgress:
-    """Progress of the planner's solves on stderr (a terminal only)."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.start = time.perf_counter()
-        self.enabled = sys.stderr.isatty()
-        self.drawn = False
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.enabled:
-            elapsed = time.perf_counter() - self.start
-            sys.stderr.write(f"\r{self.label}: solve {done}/{total}, {elapsed:5.1f} s")
-            sys.stderr.flush()
-            self.drawn = True
-
-    def close(self) -> None:
-        if self.drawn:
-            sys.stderr.write("\n")
-
-
 def _cmd_plan(args: argparse.Namespace) -> int:
     from icmplan.planner import plan
     from icmplan.platform import load_platform
@@ -180,7 +161,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         figure_paths = [args.figures / f"plan_{n}.png" for n in ("path", "steering", "drive")]
         for path in figure_paths:
             check_writable(path)
-    progress = _SolveProgress(f"plan {scenario.name}")
+    progress = Progress(f"plan {scenario.name} (solves)", delay=0.0)
     try:
         result = plan(platform, scenario, progress=progress)
     finally:
