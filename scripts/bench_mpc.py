@@ -35,6 +35,8 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "ipopt+jit": {"solver": "ipopt", "jit": True},
     "fatrop": {"solver": "fatrop"},
     "fatrop+jit": {"solver": "fatrop", "jit": True},
+    "sqp": {"solver": "sqpmethod"},
+    "sqp+jit": {"solver": "sqpmethod", "jit": True},
 }
 
 

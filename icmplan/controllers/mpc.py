@@ -51,7 +51,10 @@ class MPCSettings:
     horizon : int
         Nodes N of the OCP (N·dt seconds ahead).
     solver : "ipopt" | "fatrop" | "sqpmethod"
-        NLP solver; IPOPT is the default and the reference.
+        NLP solver; IPOPT is the default and the reference. ``sqpmethod`` is the fast option
+        (Gauss-Newton SQP with HPIPM, :data:`icmplan.ocp.SQP_DEFAULTS`): the same OCP and
+        constraints; a step it does not solve (or whose first node is off the limits) falls
+        back to the PID like any other.
     budget_ms : float or None
         Time budget of one step, ms; None = the control period. A step over it falls back.
     jit : bool
@@ -196,6 +199,11 @@ class MPCController:
                 self._guess = self.ocp.shift(res.guess)
             elif self._guess is not None:
                 self._guess = self.ocp.shift(self._guess)
+            if self._guess is not None:
+                # The PID's step moves the state off the plan: its multipliers (active set)
+                # no longer fit, and IPOPT started from them needs many more iterations
+                # (slalom at 20 ms: median 5 -> 3, fallback 72 % -> 37 %, notes/mpc.md).
+                self._guess = Guess(self._guess.x)
             sp = self._fallback(t, cmds[0], state)
             ms = (time.perf_counter() - t0) * 1e3
             info = {"reason": reason, "status": res.status, "iterations": res.iterations}
