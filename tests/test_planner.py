@@ -1,0 +1,436 @@
+"""Tests of the offline planner: analytic profiles, the baseline, pose-to-pose minimum time,
+command tracking with the future known, and bad input.
+
+Small tasks keep the unit tests fast (tens of nodes); the few checks on the bundled scenarios
+and against the closed-loop MPC are marked ``integration``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icmplan import InputError, Platform, estimate_twist
+from icmplan.planner import (
+    Baseline,
+    PlanResult,
+    bang_bang_steps,
+    bang_bang_time,
+    baseline,
+    plan,
+    plan_commands,
+    plan_poses,
+    wheel_direction,
+)
+from icmplan.runfile import load_run, summarize
+from icmplan.scenario import Obstacle, PoseTask, Scenario, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+COB = Platform.care_o_bot_3()
+LIM = COB.limits
+DT = COB.dt
+
+
+# --------------------------------------------------------------------------- factories
+def task(
+    goal: tuple[float, float, float],
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    via: tuple[tuple[float, float, float], ...] = (),
+    obstacles: tuple[Obstacle, ...] = (),
+    clearance: float = 0.0,
+) -> PoseTask:
+    return PoseTask(start, goal, via, obstacles, clearance)
+
+
+def step_command(n: int, k_step: int, before: tuple, after: tuple) -> np.ndarray:
+    """``before`` for rows < k_step (ramped up over 10 rows from rest), then ``after``."""
+    cmd = np.zeros((n, 3))
+    cmd[:k_step] = before
+    cmd[:10] *= (np.arange(10) / 10.0)[:, None]
+    cmd[k_step:] = after
+    return cmd
+
+
+def assert_valid_pose_plan(res: PlanResult, t: PoseTask) -> None:
+    """The contract: goal within 1 mm / 1 mrad, at rest, zero violations, exact execution."""
+    assert res.success, res.message
+    run = res.run
+    assert run is not None
+    s = res.summary()
+    assert s["violations"] == 0
+    assert s["execution_error"] <= 1e-9
+    goal = np.asarray(t.goal)
+    assert np.hypot(*(run.pose[-1, :2] - goal[:2])) <= 1e-3
+    assert abs((run.pose[-1, 2] - goal[2] + math.pi) % (2 * math.pi) - math.pi) <= 1e-3
+    assert np.abs(run.wheel_speed[-1]).max() <= 1e-6
+    assert np.abs(run.steer_rate[-1]).max() <= 1e-6
+    assert np.all(run.mode == 0)
+    assert res.baseline_duration is not None
+    assert res.duration <= res.baseline_duration + 1e-12
+    # The drive motor with the compensation term (SPEC §2) stays within its limit too.
+    motor = run.wheel_speed + COB.radii * COB.comp_factors * run.steer_rate
+    assert np.abs(motor).max() <= LIM.drive_speed * (1 + 1e-6)
+
+
+def assert_baseline_feasible(b: Baseline, t: PoseTask) -> None:
+    """Every node within the limits (finite differences), wheels on one ICM, goal reached."""
+    rate = np.diff(np.vstack([b.steer_init[None], b.steer]), axis=0) / DT
+    acc = np.diff(np.vstack([np.zeros((1, 4)), rate]), axis=0) / DT
+    vacc = np.diff(np.vstack([np.zeros((1, 4)), b.speed]), axis=0) / DT
+    assert np.abs(rate).max() <= LIM.steer_rate * (1 + 1e-9)
+    assert np.abs(acc).max() <= LIM.steer_accel * (1 + 1e-9)
+    assert np.abs(b.speed).max() <= LIM.drive_speed * (1 + 1e-9)
+    assert np.abs(vacc).max() <= LIM.drive_accel * (1 + 1e-9)
+    twist, slip = estimate_twist(COB, b.steer, b.speed)
+    assert slip.max() < 1e-9
+    np.testing.assert_allclose(twist, b.twist, atol=1e-9)
+    for k in range(b.n):
+        _, resid = wheel_direction(COB, b.steer[k])
+        assert resid < 1e-9
+    goal = np.asarray(t.goal)
+    assert np.hypot(*(b.pose[-1, :2] - goal[:2])) < 1e-9
+    assert abs(b.pose[-1, 2] - goal[2]) < 1e-9
+    assert np.abs(b.speed[-1]).max() == 0.0 and np.abs(rate[-1]).max() < 1e-9
+    for ob in t.obstacles:
+        assert ob.distance(b.pose[:, :2]).min() >= t.clearance
+
+
+# --------------------------------------------------------------------------- 1D profiles
+def test_bang_bang_time_trapezoid_and_triangle() -> None:
+    # Trapezoid: the speed limit is reached (d ≥ v²/a).
+    assert bang_bang_time(1.5, 0.92, 1.92) == pytest.approx(1.5 / 0.92 + 0.92 / 1.92)
+    assert bang_bang_time(1.5, 0.92, 1.92) == pytest.approx(2.1096, abs=1e-4)
+    # Triangle: d < v²/a, peak speed sqrt(a·d) below the limit.
+    assert bang_bang_time(0.2, 0.92, 1.92) == pytest.approx(2 * math.sqrt(0.2 / 1.92))
+    # Continuous where the two meet, symmetric in the sign of the distance.
+    d0 = 0.92**2 / 1.92
+    assert bang_bang_time(d0 * (1 - 1e-9), 0.92, 1.92) == pytest.approx(
+        bang_bang_time(d0, 0.92, 1.92)
+    )
+    assert bang_bang_time(-0.7, 1.0, 2.0) == bang_bang_time(0.7, 1.0, 2.0)
+
+
+@pytest.mark.parametrize("d", [0.01, 0.1, 0.479, 1.5, 4.0])
+def test_discrete_bang_bang_is_within_a_few_periods_of_the_analytic_time(d: float) -> None:
+    n = bang_bang_steps(d, 0.92, 1.92, DT)
+    t = bang_bang_time(d, 0.92, 1.92)
+    assert t - DT <= n * DT <= t + 2 * DT
+    # n is the fewest: the fastest profile on n − 1 nodes does not get there.
+    k = np.arange(n - 1)
+    prof = np.minimum(0.92, 1.92 * DT * np.minimum(k + 1, n - 2 - k))
+    assert DT * prof.sum() < d
+
+
+# --------------------------------------------------------------------------- baseline
+@pytest.mark.parametrize(
+    ("goal", "steer0"),
+    [
+        ((0.5, 0.0, 0.0), 0.0),  # along the wheels
+        ((0.0, 0.4, 0.0), 0.0),  # sideways: turn the wheels by pi/2 first
+        ((0.3, -0.2, 1.0), 0.0),  # diagonal, then rotate
+        ((0.0, 0.0, -2.0), None),  # rotate in place, free initial angles
+        ((-0.4, 0.3, 3.0), 0.3),  # backwards-ish and a large turn
+    ],
+)
+def test_baseline_is_feasible_and_reaches_the_goal(goal: tuple, steer0: float | None) -> None:
+    t = task(goal)
+    b = baseline(COB, t, steer0)
+    assert_baseline_feasible(b, t)
+    assert b.duration == pytest.approx(b.n * DT)
+    assert repr(b).startswith("Baseline(duration=")
+
+
+def test_baseline_of_a_pure_translation_is_the_bang_bang_profile() -> None:
+    b = baseline(COB, task((1.5, 0.0, 0.0)), 0.0)
+    assert b.phases == (("drive", bang_bang_steps(1.5, LIM.drive_speed, LIM.drive_accel, DT)),)
+    assert b.duration == pytest.approx(2.12)
+
+
+def test_baseline_detours_around_an_obstacle() -> None:
+    t = task((1.0, 0.0, 0.0), obstacles=(Obstacle("circle", (0.5, 0.0, 0.1)),), clearance=0.2)
+    b = baseline(COB, t, 0.0)
+    assert_baseline_feasible(b, t)
+    assert len(b.path) > 2  # the straight line is blocked
+
+
+def test_baseline_meets_via_poses_at_rest() -> None:
+    t = task((0.4, 0.0, 0.0), via=((0.2, 0.2, 0.5),))
+    b = baseline(COB, t, 0.0)
+    assert_baseline_feasible(b, t)
+    (k,) = b.via_nodes
+    np.testing.assert_allclose(b.pose[k], [0.2, 0.2, 0.5], atol=1e-9)
+    assert np.abs(b.speed[k]).max() == 0.0
+
+
+# --------------------------------------------------------------------------- pose to pose
+def test_short_translation_is_the_discrete_bang_bang_time() -> None:
+    t = task((0.3, 0.0, 0.0))
+    res = plan_poses(COB, t, initial_steer=0.0)
+    assert_valid_pose_plan(res, t)
+    n = bang_bang_steps(0.3, LIM.drive_speed, LIM.drive_accel, DT)
+    assert res.duration == pytest.approx(n * DT)
+    # Not shorter than the continuous optimum by more than the output grid can gain.
+    assert res.duration >= bang_bang_time(0.3, LIM.drive_speed, LIM.drive_accel) - DT
+    assert res.run is not None
+    np.testing.assert_allclose(res.run.pose[:, 1:], 0.0, atol=1e-9)
+
+
+def test_translate_and_turn_is_faster_than_the_baseline() -> None:
+    t = task((0.1, 0.0, 0.3))
+    res = plan_poses(COB, t, initial_steer=0.0)
+    assert_valid_pose_plan(res, t)
+    assert res.info["source"] == "optimiser"
+    assert res.duration < 0.8 * res.baseline_duration
+    assert res.solves >= 2 and res.iterations > 0 and res.solve_time > 0
+
+
+def test_free_initial_angles_are_chosen_and_recorded() -> None:
+    # Sideways: with the angles free the wheels start at ±pi/2, no turning phase at all.
+    t = task((0.0, 0.3, 0.0))
+    res = plan_poses(COB, t, initial_steer=None)
+    assert_valid_pose_plan(res, t)
+    run = res.run
+    assert run is not None and run.steer_init is not None
+    np.testing.assert_allclose(np.cos(run.steer_init), 0.0, atol=1e-6)
+    assert res.duration == pytest.approx(
+        bang_bang_steps(0.3, LIM.drive_speed, LIM.drive_accel, DT) * DT
+    )
+    fixed = plan_poses(COB, t, initial_steer=0.0)
+    assert fixed.success and fixed.duration > res.duration
+
+
+def test_via_pose_is_passed_at_its_node() -> None:
+    t = task((0.2, 0.0, 0.0), via=((0.1, 0.05, 0.0),))
+    res = plan_poses(COB, t, initial_steer=0.0)
+    assert_valid_pose_plan(res, t)
+    (k,) = res.info["via_nodes"]
+    assert res.run is not None
+    np.testing.assert_allclose(res.run.pose[k], [0.1, 0.05, 0.0], atol=1e-3)
+    assert res.info["via_error_m"] <= 1e-3
+
+
+def test_heading_is_reached_by_the_shorter_turn() -> None:
+    # 350 degrees is -10 degrees: the plan turns by -10, not +350.
+    t = task((0.0, 0.0, math.radians(350.0)))
+    res = plan_poses(COB, t, initial_steer=None)
+    assert res.success, res.message
+    assert res.run is not None
+    assert res.run.pose[-1, 2] == pytest.approx(math.radians(-10.0), abs=1e-3)
+
+
+def test_goal_equal_to_start_is_a_single_row_at_rest() -> None:
+    res = plan_poses(COB, task((0.0, 0.0, 0.0)), initial_steer=0.0)
+    assert res.success and res.run is not None and res.run.n == 1
+    assert np.all(res.run.wheel_speed == 0.0)
+
+
+def test_plan_run_file_round_trip_and_summary(tmp_path: Path) -> None:
+    sc = Scenario(name="short", poses=task((0.2, 0.0, 0.0)), initial_steer=0.0)
+    res = plan(COB, sc)
+    assert res.success and res.run is not None
+    path = tmp_path / "plan.npz"
+    res.run.save(path)
+    back = load_run(path)
+    np.testing.assert_array_equal(back.steer, res.run.steer)
+    assert back.meta["controller"]["name"] == "plan"
+    assert back.meta["plan"]["mode"] == "pose"
+    assert summarize(back)["violations"] == 0
+    s = res.summary()
+    json.dumps(s)  # JSON-serialisable
+    for key in ("plan_duration", "plan_solve_s", "plan_iterations", "baseline_duration"):
+        assert key in s
+    assert s["plan_duration"] == pytest.approx(res.duration)
+    assert "PlanResult(success=True" in repr(res)
+
+
+def test_progress_is_reported() -> None:
+    calls: list[tuple[int, int]] = []
+    res = plan_poses(
+        COB, task((0.2, 0.0, 0.0)), initial_steer=0.0, progress=lambda d, n: calls.append((d, n))
+    )
+    assert res.success
+    assert calls and all(0 < d <= n for d, n in calls)
+
+
+# --------------------------------------------------------------------------- bad input
+def test_goal_inside_an_obstacle_is_an_input_error(tmp_path: Path) -> None:
+    ob = Obstacle("circle", (1.0, 0.0, 0.3))
+    with pytest.raises(InputError, match="goal lies inside obstacles"):
+        plan_poses(COB, task((1.0, 0.1, 0.0), obstacles=(ob,)))
+    f = tmp_path / "bad.toml"
+    f.write_text(
+        "[poses]\nstart = [0.0, 0.0, 0.0]\ngoal = [1.0, 0.1, 0.0]\n"
+        "obstacles = [{ circle = [1.0, 0.0, 0.3] }]\n"
+    )
+    with pytest.raises(InputError, match="inside obstacles"):
+        load_scenario(f)
+
+
+def test_unreachable_goal_is_reported_not_planned() -> None:
+    # A ring of boxes around the goal: no collision-free path gets in.
+    walls = (
+        Obstacle("box", (0.8, -0.4, 1.6, -0.3)),
+        Obstacle("box", (0.8, 0.3, 1.6, 0.4)),
+        Obstacle("box", (0.8, -0.4, 0.9, 0.4)),
+        Obstacle("box", (1.5, -0.4, 1.6, 0.4)),
+    )
+    res = plan_poses(COB, task((1.2, 0.0, 0.0), obstacles=walls, clearance=0.1))
+    assert not res.success
+    assert res.status == "unreachable"
+    assert "no collision-free path reaches the goal" in res.message
+    assert res.run is None
+    assert res.summary()["plan_success"] is False
+
+
+def test_too_short_max_duration_is_an_infeasibility_report() -> None:
+    res = plan_poses(COB, task((0.5, 0.0, 0.0)), initial_steer=0.0, max_duration=0.5)
+    assert not res.success
+    assert res.status == "infeasible"
+    assert "max_duration" in res.message and res.run is None
+    with pytest.raises(InputError, match="max_duration"):
+        plan_poses(COB, task((0.5, 0.0, 0.0)), max_duration=-1.0)
+
+
+@pytest.mark.parametrize(
+    ("via", "match"),
+    [
+        (((0.0, 0.0, 0.0),), "coincides with the start pose"),
+        (((0.5, 0.0, 2 * math.pi),), "coincides with the goal"),
+        (((0.2, 0.0, 0.0), (0.2, 0.0005, 0.0)), r"via\[1\] coincides with via\[0\]"),
+    ],
+)
+def test_inconsistent_via_poses_are_input_errors(via: tuple, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        plan_poses(COB, task((0.5, 0.0, 0.0), via=via))
+
+
+def test_initial_angles_must_agree_on_one_icm() -> None:
+    with pytest.raises(InputError, match="do not agree on one ICM"):
+        plan_poses(COB, task((0.5, 0.0, 0.0)), initial_steer=[0.0, 1.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="initial_steer"):
+        plan_poses(COB, task((0.5, 0.0, 0.0)), initial_steer=[0.0, 0.0])
+
+
+def test_non_finite_poses_are_input_errors() -> None:
+    with pytest.raises(InputError, match="finite"):
+        plan_poses(COB, task((math.nan, 0.0, 0.0)))
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "[poses]\nstart = [0.0, 0.0, 0.0]\n",  # no goal
+        "[poses]\nstart = [0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\n",  # start of 2 numbers
+        "duration = 2.0\n[poses]\nstart = [0.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\n",
+        "[poses]\nstart = [0.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\nvia = [0.5, 0.0, 0.0]\n",
+        "[poses]\nstart = [0.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\nclearance = -0.1\n",
+        "[poses]\nstart = [0.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\n[commands]\n",
+        "[poses\nstart = [0.0, 0.0, 0.0]\n",  # malformed TOML
+    ],
+)
+def test_malformed_pose_scenarios_are_input_errors(tmp_path: Path, text: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(InputError):
+        load_scenario(f)
+
+
+def test_bad_commands_are_input_errors() -> None:
+    cmd = np.zeros((20, 3))
+    cmd[5, 1] = np.nan
+    with pytest.raises(InputError, match="row 5"):
+        plan_commands(COB, cmd)
+    with pytest.raises(InputError, match="shape"):
+        plan_commands(COB, np.zeros((20, 2)))
+    with pytest.raises(InputError, match="window"):
+        plan_commands(COB, np.zeros((20, 3)), window=10, lookahead=10)
+
+
+# --------------------------------------------------------------------------- command tracking
+def test_tracking_plan_is_within_limits_and_tracks() -> None:
+    cmd = step_command(80, 40, (0.3, 0.0, 0.0), (0.3, 0.0, 0.5))
+    res = plan_commands(COB, cmd, scenario="step")
+    assert res.success, res.message
+    assert res.mode == "track" and res.run is not None
+    s = res.summary()
+    assert s["violations"] == 0 and s["execution_error"] <= 1e-9
+    np.testing.assert_array_equal(res.run.cmd, cmd)
+    assert s["tracking_rms"] < 0.03
+    assert res.duration == pytest.approx(80 * DT)
+
+
+def test_tracking_plan_anticipates_a_change_of_command() -> None:
+    # Forward, then sideways at row 40: the wheels must turn by pi/2. Knowing it, the plan
+    # starts turning them before the change.
+    cmd = step_command(80, 40, (0.2, 0.0, 0.0), (0.0, 0.2, 0.0))
+    res = plan_commands(COB, cmd)
+    assert res.success and res.run is not None
+    assert np.abs(res.run.steer_rate[:40]).max() > 1.0
+
+
+def test_windows_give_the_same_plan_as_one_solve() -> None:
+    cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    one = plan_commands(COB, cmd)
+    win = plan_commands(COB, cmd, window=60, lookahead=25)
+    assert one.success and win.success
+    assert win.info["windows"] == 4
+    assert win.summary()["violations"] == 0
+    assert one.run is not None and win.run is not None
+    assert win.summary()["tracking_rms"] == pytest.approx(
+        one.summary()["tracking_rms"], rel=0.05, abs=1e-4
+    )
+
+
+def test_plan_dispatches_on_the_scenario() -> None:
+    sc = Scenario(
+        name="cmd",
+        duration=1.0,
+        times=np.array([0.0, 0.5]),
+        values=np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]]),
+        interp="linear",
+    )
+    res = plan(COB, sc)
+    assert res.success and res.mode == "track" and res.run is not None
+    assert res.run.n == 50 and res.run.meta["scenario"] == "cmd"
+
+
+# --------------------------------------------------------------------------- integration
+@pytest.mark.integration
+def test_p2p_translate_matches_the_analytic_bang_bang_time() -> None:
+    sc = load_scenario(ROOT / "problems/p2p_translate.toml")
+    assert sc.poses is not None
+    res = plan(COB, sc)
+    assert_valid_pose_plan(res, sc.poses)
+    t = bang_bang_time(1.5, LIM.drive_speed, LIM.drive_accel)
+    assert t == pytest.approx(2.1096, abs=1e-4)
+    assert res.duration >= t
+    assert (res.duration - t) / t < 0.01
+
+
+@pytest.mark.integration
+def test_tracking_plan_beats_the_mpc_on_the_same_command() -> None:
+    from icmplan.controllers import make_controller
+    from icmplan.sim import simulate
+
+    cmd = step_command(100, 50, (0.3, 0.0, 0.0), (0.0, 0.2, 0.5))
+    res = plan_commands(COB, cmd)
+    assert res.success
+    mpc = summarize(simulate(COB, cmd, make_controller("mpc", COB, budget_ms=1e6)))
+    s = res.summary()
+    assert s["violations"] == 0
+    assert s["tracking_rms"] < mpc["tracking_rms"]
+
+
+@pytest.mark.integration
+def test_obstacle_is_kept_at_its_clearance() -> None:
+    ob = Obstacle("circle", (0.3, 0.02, 0.05))
+    t = task((0.6, 0.0, 0.0), obstacles=(ob,), clearance=0.1)
+    res = plan_poses(COB, t, initial_steer=0.0)
+    assert_valid_pose_plan(res, t)
+    assert res.run is not None
+    assert ob.distance(res.run.pose[:, :2]).min() >= 0.1 - 1e-6
+    assert res.info["min_clearance_m"] >= 0.1 - 1e-6
