@@ -119,3 +119,30 @@ def test_compare_unknown_controller_exits_2_and_writes_nothing(tmp_path: Path) -
     r = icmplan("compare", short_toml(tmp_path), "--controllers", "raw,lqr", "--out", out)
     assert r.returncode == 2 and "lqr" in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.integration
+def test_plan_pose_task_then_sim_with_the_plan_as_reference(tmp_path: Path) -> None:
+    plan, js, figs = tmp_path / "plan.npz", tmp_path / "plan.json", tmp_path / "figs"
+    r = icmplan(
+        "plan", PROBLEMS / "p2p_translate.toml", "--out", plan, "--json", js, "--figures", figs
+    )
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(js.read_text())
+    assert summary["plan_success"] and summary["violations"] == 0
+    assert 2.1096 <= summary["plan_duration"] <= 2.1096 * 1.01  # analytic bang-bang time
+    for name in ("plan_path.png", "plan_steering.png", "plan_drive.png"):
+        assert (figs / name).is_file()
+    out = tmp_path / "exec.npz"
+    r = icmplan(
+        "sim", PROBLEMS / "p2p_translate.toml", "--reference", plan, "--no-smooth", "--out", out
+    )
+    assert r.returncode == 0, r.stderr
+    assert "final pose vs plan" in r.stdout
+    with np.load(out) as run, np.load(plan) as p:
+        assert run["t"].shape == p["t"].shape
+
+
+def test_reference_needs_the_mpc(tmp_path: Path) -> None:
+    r = icmplan("sim", short_toml(tmp_path), "--controller", "pid", "--reference", "x.npz")
+    assert r.returncode == 2 and "only the mpc" in r.stderr
