@@ -1,4 +1,7 @@
-"""Each script in scripts/ runs once, as a user would run it (``--quick``, ``MPLBACKEND=Agg``)."""
+"""Each script in scripts/ runs once, as a user would run it (``--quick``, ``MPLBACKEND=Agg``).
+
+bench_smoothing.py and paper_figures.py are run by test_smoothing.py and test_report.py.
+"""
 
 from __future__ import annotations
 
@@ -33,10 +36,16 @@ def test_bench_kinematics() -> None:
 
 
 @pytest.mark.integration
-def test_bench_smoothing() -> None:
-    r = run_script("bench_smoothing.py", "--quick")
+def test_bench_mpc() -> None:
+    r = run_script("bench_mpc.py", "--quick")
     assert r.returncode == 0, r.stderr
-    assert "median" in r.stdout
+    assert "ipopt" in r.stdout
+
+
+@pytest.mark.integration
+def test_bench_planner() -> None:
+    r = run_script("bench_planner.py", "--quick")
+    assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.integration
