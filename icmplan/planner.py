@@ -13,10 +13,14 @@ Command tracking
 ----------------
 The scenario's command, sampled on the control grid and clamped to the command limits as the
 simulator does, is the command profile of one :class:`~icmplan.ocp.OCP` over the whole scenario
-(horizon = number of steps), solved once from rest at the scenario's initial steering angles,
-warm-started from the kinematic guess :meth:`OCP.guess_from_command`. Knowing the whole future,
-the plan starts turning the wheels before a change of command. Scenarios longer than ``window``
-steps are solved in overlapping windows (receding horizon with a long lookahead): each window of
+(horizon = number of steps), solved once from rest at the scenario's initial steering angles.
+The cost is the OCP's tracking term weighted so that it is the run's tracking error
+(:data:`TRACK_WEIGHTS`: absolute, not relative to the command; the wheel-motion terms tiny), so
+the plan minimises the metric it is judged by. The warm start is :meth:`OCP.guess_hold` (wheels
+held, a small rho along their ICM: nearly feasible, which IPOPT handles far better over a long
+horizon), then :meth:`OCP.guess_from_command` if that fails. Knowing the whole future, the plan
+starts turning the wheels before a change of command. Scenarios longer than ``window`` steps
+are solved in overlapping windows (receding horizon with a long lookahead): each window of
 ``window`` nodes keeps its first ``window − lookahead`` nodes and starts the next from the state
 there, warm-started from the shifted solution. With the default lookahead of 5 s the kept part
 is the full-horizon solution for all practical purposes, but it is not one solve.
@@ -26,29 +30,39 @@ Pose to pose (minimum time)
 The output grid stays the control period, so the limits are exactly the ones the modules see.
 The decision variables of one :class:`~icmplan.ocp.OCP` over ``N_max`` nodes (wheel angles,
 rates and speeds as discrete integrators; the scaled twist ``rho·u``; the parallel constraint per
-wheel) are extended with the world pose per node, integrated from the planned twist with the
-SE(2) exponential of a twist held over one period: the same formula as ``integrate_poses``
-(``sin(a)/a`` and ``(1 − cos a)/a`` as series, exact to rounding for the ``|omega·dt|`` a base
-reaches), so the run's pose, integrated from the fitted twist, ends where the plan does.
-The plan with ``N`` steps constrains node ``N − 1`` and every later node to the goal pose at rest
-(steering rates, speeds and rho zero: the base waits there), via poses to chosen nodes, and every
-node's position to keep ``clearance`` from the obstacles (circle: squared distance; box: the C¹
-exterior distance ``|max(q, 0)|``). The cost is the OCP's (motion and wheel accelerations,
-small), so each solve is a feasibility problem with a smooth least-effort solution.
+wheel; built by the OCP and taken over through its NLP, ``OCP.solver.oracle()``) are extended
+with the world pose per node, integrated from the planned twist with the SE(2) exponential of a
+twist held over one period: the same formula as ``integrate_poses`` (``sin(a)/a`` and
+``(1 − cos a)/a`` as series, exact to rounding for the ``|omega·dt|`` a base reaches), so the
+run's pose, integrated from the fitted twist, ends where the plan does. Every node's position
+keeps ``clearance`` from the obstacles (circle: squared distance; box: the C¹ exterior distance
+``|max(q, 0)|``).
+
+The plan with ``N`` steps pins node ``N − 1`` at rest (steering rates and speeds zero, by
+bounds) and asks for the goal there and for each via pose at its node, **elastically**: the
+pose may miss its target by a slack priced at :data:`SLACK_WEIGHT` per m, an exact penalty
+(zero miss whenever the target is reachable). So every solve has a solution, and an ``N`` that
+is too short shows as a converged solve that misses, instead of IPOPT's slow and unreliable
+proof of infeasibility. The nodes after ``N − 1`` are free (they settle at rest at zero cost);
+one build serves every ``N ≤ N_max``. The rest of the cost is the OCP's with small weights
+(:data:`POSE_WEIGHTS`): a regulariser.
 
 Feasibility is monotone in ``N`` (a plan can always wait at rest at the goal), so the minimum
-time is found by bisection on ``N``: the upper end is a **baseline** built here, feasible by
+time is found by bisection on ``N``. The upper end is a **baseline** built here, feasible by
 construction and checked (:func:`baseline`: turn the wheels at rest to the direction of travel,
 drive straight with the discrete bang-bang profile of the drive limits, around obstacles along a
 shortest polyline of a small visibility graph, turn the wheels at rest to tangential, rotate in
-place with the bang-bang profile; along every via pose, at rest there), which is also the first
-warm start; each further solve is warm-started from the best plan so far, retimed to the new
-``N``. The lower end is 0.8 × a bound from the drive limits (the bang-bang time of the
-straight-line distance and the rotation at the command limit). The returned plan is the
-shortest one that the solver found and that passed the independent check (:func:`check_plan`):
-limits (zero violations, SPEC §7), execution exact, goal within 1 mm and 1 mrad, at rest, vias
-and obstacle clearance at every node. So the result is never longer than the baseline; if no
-solve succeeds the baseline itself is the plan (status ``"baseline"``, said in the message).
+place with the bang-bang profile; along every via pose, at rest there); its length is
+``N_max`` and it is the first warm start. Each further solve is warm-started from the best plan
+so far (or the closest approach of the last solve), retimed to the new ``N``. The lower end is
+0.8 × a bound from the limits (the bang-bang time of the straight-line distance, the rotation
+at the command limit). A probe is feasible when its plan passes the independent check
+(:func:`check_plan`: limits with zero violations (SPEC §7), exact execution by the wheel
+modules, goal within 1 mm and 1 mrad, at rest, vias, obstacle clearance at every node), and
+infeasible when its solve converged with a miss; a solve that did not converge proves nothing
+and is retried once after a probe closer to the feasible end. The result is the shortest plan
+that passed the check, so it is never longer than the baseline (which is the plan itself when no
+shorter one is found: ``info["source"] == "baseline"``).
 
 Via poses are met at nodes placed in proportion to the baseline's arrival times at them (the
 baseline is at rest at each via; the plan passes through them moving). Given that placement the
@@ -103,6 +117,7 @@ __all__ = [
     "plan",
     "plan_commands",
     "plan_poses",
+    "reference",
     "wheel_direction",
 ]
 
@@ -125,6 +140,10 @@ BOX_EPS = 1e-3
 #: Price of missing a pose target in the elastic solves, per m (heading × d_max): far above
 #: what reaching it costs in the OCP's cost, so the penalty is exact (zero miss when reachable).
 SLACK_WEIGHT = 1e3
+#: The pose NLP is rebuilt for the shortest feasible N once that is below this fraction of its
+#: nodes (a build costs about as much as a few dozen iterations of the longer NLP).
+REBUILD_FRACTION = 0.75
+REBUILD_MIN_NODES = 60
 #: Cost weights of pose tasks: the motion term is only a regulariser here.
 POSE_WEIGHTS = Weights(
     track=1e-3, steer_accel=1e-6, drive_accel=1e-6, steer_rate=1e-4, lateral=1e-4
@@ -639,9 +658,10 @@ class PlanResult:
     success : bool
         A plan was found and passed :func:`check_plan`.
     status : str
-        ``"optimal"`` (pose: the shortest N that the solver found; track: solved),
-        ``"baseline"`` (pose: no shorter plan than the baseline was found; the baseline is the
-        plan), ``"unreachable"``, ``"infeasible"``, ``"solver_failed"``, ``"check_failed"``.
+        ``"optimal"`` (pose: the shortest N found feasible, N − 1 not; track: solved),
+        ``"unreachable"`` (pose: no collision-free path to a via pose or the goal),
+        ``"infeasible"`` (pose: nothing within ``max_duration``), ``"solver_failed"`` (track),
+        ``"check_failed"`` (track: the solution failed :func:`check_plan`).
     message : str
     mode : "track" | "pose"
     solve_time : float
@@ -718,6 +738,36 @@ class PlanResult:
             f"duration={self.duration:.3f} s{base}, solves={self.solves}, "
             f"solve_time={self.solve_time:.2f} s, iterations={self.iterations})"
         )
+
+
+@dataclass(frozen=True)
+class Reference:
+    """What a closed-loop execution of a plan needs (``icmplan sim --reference PLAN.npz``).
+
+    Attributes
+    ----------
+    commands : ndarray, shape (n, 3)
+        The plan's twist per control step, robot frame: the command (and preview) for the MPC.
+    initial_steer : ndarray, shape (W,)
+        Steering angles before the first step (the plan may have chosen them), rad.
+    start_pose : ndarray, shape (3,)
+        World pose the plan starts from (the simulator starts at the origin), m, m, rad.
+    """
+
+    commands: np.ndarray
+    initial_steer: np.ndarray
+    start_pose: np.ndarray
+
+
+def reference(run: Run) -> Reference:
+    """The command profile, initial angles and start pose of a planned run (from :func:`plan`
+    or a plan file read by :func:`icmplan.runfile.load_run`)."""
+    start = run.meta.get("start_pose", [0.0, 0.0, 0.0])
+    return Reference(
+        np.asarray(run.twist, float).copy(),
+        np.asarray(run.initial_steer, float).copy(),
+        np.asarray(start, float).reshape(3),
+    )
 
 
 # --------------------------------------------------------------------------- run building
@@ -1358,7 +1408,7 @@ def plan_poses(
             else:
                 mid = (lo + hi) // 2
             nodes = nodes_for(mid)
-            z0 = nlp.pack(_retime(ref, mid, n_max), nodes, targets)
+            z0 = nlp.pack(_retime(ref, mid, nlp.n), nodes, targets)
             ok, status, z, it, el = nlp.solve(
                 mid, nodes, targets, z0, start, None if free else base.steer_init, slack_weight
             )
@@ -1387,6 +1437,12 @@ def plan_poses(
                 hi = mid
                 best = (mid, traj, "optimiser")
                 ref = traj
+                if hi < REBUILD_FRACTION * nlp.n and nlp.n - hi >= REBUILD_MIN_NODES:
+                    # Every node costs in every iteration: drop the idle tail.
+                    t_build = time.perf_counter()
+                    nlp = _PoseNLP(platform, hi, task, free, weights, options)
+                    build_s += time.perf_counter() - t_build
+                    entry["rebuilt"] = hi
             elif ok or best is None:
                 entry["verdict"] = "infeasible"
                 lo = mid

@@ -129,14 +129,17 @@ def tracking_section(p: Platform, quick: bool) -> None:
         )
 
 
-def timing_section(p: Platform, quick: bool, full: bool) -> None:
-    print("== solve times of command tracking at 50 Hz (window 1000 steps, lookahead 250)")
+def timing_section(p: Platform, quick: bool, full: bool, window: int, lookahead: int) -> None:
+    print(
+        f"== solve times of command tracking at 50 Hz (window {window} steps, "
+        f"lookahead {lookahead})"
+    )
     durations = [2.0, 4.0] if quick else [10.0, 60.0, 300.0]
     for dur in durations:
         sc = long_command(dur)
         _, cmd = sc.sample(p.dt)
         t0 = time.perf_counter()
-        res = plan_commands(p, cmd, scenario=sc.name)
+        res = plan_commands(p, cmd, scenario=sc.name, window=window, lookahead=lookahead)
         wall = time.perf_counter() - t0
         s = res.summary()
         print(
@@ -166,6 +169,8 @@ def main() -> None:
     ap.add_argument(
         "--only", choices=["pose", "track", "time"], help="run one section only", default=None
     )
+    ap.add_argument("--window", type=int, default=2000, help="window of long scenarios, steps")
+    ap.add_argument("--lookahead", type=int, default=250, help="lookahead of a window, steps")
     args = ap.parse_args()
     p = Platform.care_o_bot_3()
     if args.only in (None, "pose"):
@@ -173,7 +178,7 @@ def main() -> None:
     if args.only in (None, "track"):
         tracking_section(p, args.quick)
     if args.only in (None, "time"):
-        timing_section(p, args.quick, args.full)
+        timing_section(p, args.quick, args.full, args.window, args.lookahead)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from icmplan.planner import (
     plan,
     plan_commands,
     plan_poses,
+    reference,
     wheel_direction,
 )
 from icmplan.runfile import load_run, summarize
@@ -245,6 +246,24 @@ def test_plan_run_file_round_trip_and_summary(tmp_path: Path) -> None:
         assert key in s
     assert s["plan_duration"] == pytest.approx(res.duration)
     assert "PlanResult(success=True" in repr(res)
+
+
+def test_a_plan_file_is_a_reference_for_the_simulator(tmp_path: Path) -> None:
+    from icmplan.controllers import make_controller
+    from icmplan.sim import simulate
+
+    t = task((1.0, 2.15, 0.5), start=(1.0, 2.0, 0.5))
+    res = plan_poses(COB, t, initial_steer=None)
+    assert res.success and res.run is not None
+    res.run.save(tmp_path / "plan.npz")
+    ref = reference(load_run(tmp_path / "plan.npz"))
+    np.testing.assert_array_equal(ref.commands, res.run.twist)
+    np.testing.assert_allclose(ref.initial_steer, res.run.initial_steer)
+    np.testing.assert_allclose(ref.start_pose, t.start)
+    # The plan starts at the task's start pose, in the world frame.
+    np.testing.assert_allclose(res.run.pose[-1], t.goal, atol=1e-3)
+    run = simulate(COB, ref.commands, make_controller("pid", COB), initial_steer=ref.initial_steer)
+    assert run.n == res.run.n
 
 
 def test_progress_is_reported() -> None:
