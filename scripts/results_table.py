@@ -34,7 +34,13 @@ def platforms() -> dict[str, Platform]:
     return {"care-o-bot-3": cob, "steering/5": slow}
 
 
-def step90_time(p: Platform, controller: str) -> tuple[float, float]:
+def _settings(controller: str, budget_ms: float | None) -> dict[str, float]:
+    return {"budget_ms": budget_ms} if controller == "mpc" and budget_ms is not None else {}
+
+
+def step90_time(
+    p: Platform, controller: str, budget_ms: float | None = None
+) -> tuple[float, float]:
     """Time to reach a 90-degree translation step within 1 %, and the limits' lower bound.
 
     Bound: the translation direction, and with it every wheel's steering angle, must turn by
@@ -50,7 +56,7 @@ def step90_time(p: Platform, controller: str) -> tuple[float, float]:
     cmd = np.zeros((n, 3))
     cmd[:k0, 0] = v
     cmd[k0:, 1] = v
-    run = simulate(p, cmd, make_controller(controller, p))
+    run = simulate(p, cmd, make_controller(controller, p, **_settings(controller, budget_ms)))
     err = np.linalg.norm(run.twist[:, :2] - cmd[:, :2], axis=1)
     reached = np.nonzero(err[k0:] > 0.01 * v)[0]
     t_reach = (reached[-1] + 1) * p.dt if len(reached) else 0.0
@@ -68,6 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controllers", default="mpc,pid,greedy,cob")
     ap.add_argument("--quick", action="store_true", help="two scenarios, Care-O-bot 3 only")
     ap.add_argument("--json", type=Path, help="write all summaries to this file")
+    ap.add_argument(
+        "--mpc-budget-ms",
+        type=float,
+        default=None,
+        help="MPC time budget per step, ms (default: the control period; 1e9 = unlimited)",
+    )
     args = ap.parse_args(argv)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     files = sorted((ROOT / "problems").glob("*.toml")) + sorted((ROOT / "problems").glob("*.csv"))
@@ -84,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             row = {}
             for c in names:
                 t0 = time.perf_counter()
-                run = simulate(p, cmd, make_controller(c, p), initial_steer=scen.initial_steer)
+                ctl = make_controller(c, p, **_settings(c, args.mpc_budget_ms))
+                run = simulate(p, cmd, ctl, initial_steer=scen.initial_steer)
                 s = summarize(run)
                 row[c] = {
                     k: float(s[k])
@@ -126,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     print("\n90-degree step (0.4 m/s along x, then along y):")
     for pname, p in plats.items():
         for c in names:
-            t_reach, bound = step90_time(p, c)
+            t_reach, bound = step90_time(p, c, args.mpc_budget_ms)
             print(
                 f"  {pname:13s} {c:7s} reached in {t_reach:.2f} s; turn bound {bound:.2f} s "
                 f"(ratio {t_reach / bound:.2f})"
