@@ -18,12 +18,17 @@ The cost is the OCP's tracking term weighted so that it is the run's tracking er
 (:data:`TRACK_WEIGHTS`: absolute, not relative to the command; the wheel-motion terms tiny), so
 the plan minimises the metric it is judged by. The warm start is :meth:`OCP.guess_hold` (wheels
 held, a small rho along their ICM: nearly feasible, which IPOPT handles far better over a long
-horizon), then :meth:`OCP.guess_from_command` if that fails. Knowing the whole future, the plan
+horizon), then :meth:`OCP.guess_from_command` if that fails; a solution in which a wheel's
+speed changes sign (a swing of the wheel through pi: usually a poor local optimum) is solved
+again from the other seeds and the cheapest solution kept. Knowing the whole future, the plan
 starts turning the wheels before a change of command. Scenarios longer than ``window`` steps
 are solved in overlapping windows (receding horizon with a long lookahead): each window of
 ``window`` nodes keeps its first ``window − lookahead`` nodes and starts the next from the state
-there, warm-started from the shifted solution. With the default lookahead of 5 s the kept part
-is the full-horizon solution for all practical purposes, but it is not one solve.
+there, warm-started from the shifted solution. The defaults (600 steps = 12 s, lookahead 250 =
+5 s) were the fastest of those measured on 300 s (``scripts/bench_planner.py``); one solve over
+thousands of nodes is slower (its build alone takes about 20 ms per node) and no better (the
+problem is not convex: one long solve lands in poorer local optima more often). The kept part of
+a window looks 5 s ahead; that is not the one full-horizon optimum, and is said so here.
 
 Pose to pose (minimum time)
 ---------------------------
@@ -102,7 +107,7 @@ from icmplan.errors import InputError
 from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses, wheel_setpoints
 from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
 from icmplan.platform import Platform
-from icmplan.runfile import Run, summarize
+from icmplan.runfile import Run, count_flips, summarize
 from icmplan.scenario import Obstacle, PoseTask, Scenario
 from icmplan.sim import WheelModules
 
@@ -1531,7 +1536,7 @@ def plan_commands(
     initial_steer: Any = None,
     scenario: str = "",
     progress: Progress | None = None,
-    window: int = 1000,
+    window: int = 600,
     lookahead: int = 250,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
@@ -1549,7 +1554,8 @@ def plan_commands(
         Scenarios of more than ``window`` steps are solved in windows of ``window`` nodes that
         keep their first ``window − lookahead`` nodes.
     weights, options
-        Cost weights and solver options of the :class:`~icmplan.ocp.OCPSpec`.
+        Cost weights (default :data:`TRACK_WEIGHTS`, with the OCP's ``track_floor`` =
+        :data:`TRACK_FLOOR`) and IPOPT options of the :class:`~icmplan.ocp.OCPSpec`.
 
     Returns
     -------
@@ -1615,21 +1621,32 @@ def plan_commands(
         # Warm start: the previous window shifted; else (and when that fails) the wheels held
         # with a small rho along their ICM, nearly feasible, which IPOPT handles far better
         # over a long horizon than the command-seeded guess; that one is the last resort.
-        seeds: list[str | Guess] = ["hold", "command"] if guess is None else [guess, "hold"]
+        seeds = ["hold", "command"] if guess is None else ["shifted", "hold", "command"]
+        last = k0 + horizon >= n
+        m = n - k0 if last else keep
+        best_res: OCPResult | None = None
+        window_tries = 0
         for seed in seeds:
             if seed == "hold":
-                seed = ocp.guess_hold(state, seg)
+                g = ocp.guess_hold(state, seg)
             elif seed == "command":
-                seed = ocp.guess_from_command(state, seg)
-            assert isinstance(seed, Guess)
-            res = ocp.solve(state, seg, seed)
+                g = ocp.guess_from_command(state, seg)
+            else:
+                assert guess is not None
+                g = guess
+            res = ocp.solve(state, seg, g)
             solve_s += res.solve_ms / 1e3
             iters += max(res.iterations, 0)
             tries += 1
-            if res.success:
+            window_tries += 1
+            if res.success and (best_res is None or res.cost < best_res.cost):
+                best_res = res
+            # A wheel that reverses while the command does not ask for it is the mark of a
+            # poor local optimum (the wheels swing through pi): try the other seeds too.
+            if best_res is not None and not np.any(count_flips(best_res.speed[:m])):
                 break
-        last = k0 + horizon >= n
-        m = n - k0 if last else keep
+        if best_res is not None:
+            res = best_res
         log.append(
             {
                 "window": j,
@@ -1637,7 +1654,7 @@ def plan_commands(
                 "status": res.status,
                 "iterations": res.iterations,
                 "solve_s": res.solve_ms / 1e3,
-                "tries": tries,
+                "tries": window_tries,
             }
         )
         j += 1
@@ -1727,7 +1744,7 @@ def plan(
     scenario: Scenario,
     *,
     progress: Progress | None = None,
-    window: int = 1000,
+    window: int = 600,
     lookahead: int = 250,
     max_duration: float | None = None,
     weights: Weights | None = None,

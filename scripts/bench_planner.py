@@ -169,7 +169,7 @@ def main() -> None:
     ap.add_argument(
         "--only", choices=["pose", "track", "time"], help="run one section only", default=None
     )
-    ap.add_argument("--window", type=int, default=2000, help="window of long scenarios, steps")
+    ap.add_argument("--window", type=int, default=600, help="window of long scenarios, steps")
     ap.add_argument("--lookahead", type=int, default=250, help="lookahead of a window, steps")
     args = ap.parse_args()
     p = Platform.care_o_bot_3()
