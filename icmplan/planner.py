@@ -109,7 +109,7 @@ from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
 from icmplan.platform import Platform
 from icmplan.runfile import Run, count_flips, summarize
 from icmplan.scenario import Obstacle, PoseTask, Scenario
-from icmplan.sim import WheelModules
+from icmplan.sim import WheelModules, initial_angles
 
 __all__ = [
     "Baseline",
@@ -567,15 +567,7 @@ def _initial_direction(
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     if initial_steer is None:
         return None, None
-    w = platform.n_wheels
-    try:
-        s0 = np.broadcast_to(np.asarray(initial_steer, float), (w,)).copy()
-    except ValueError:
-        raise InputError(
-            f"initial_steer must be one angle or {w} angles, got {np.shape(initial_steer)}"
-        ) from None
-    if not np.all(np.isfinite(s0)):
-        raise InputError("initial_steer must be finite")
+    s0 = initial_angles(platform, initial_steer, "plan")
     u, resid = wheel_direction(platform, s0)
     if resid > 1e-6:
         raise InputError(

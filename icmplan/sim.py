@@ -25,7 +25,7 @@ from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses, t
 from icmplan.platform import Platform
 from icmplan.runfile import Run
 
-__all__ = ["Smoother", "WheelModules", "safe_stop", "simulate"]
+__all__ = ["Smoother", "WheelModules", "initial_angles", "safe_stop", "simulate"]
 
 #: Relative slack on the limits when deciding that a setpoint is feasible and executed exactly:
 #: finite differences of a sequence planned at the limit land a few ulps either side of it.
@@ -202,6 +202,23 @@ def _finite_setpoint(sp: Setpoint, w: int) -> bool:
     )
 
 
+def initial_angles(platform: Platform, initial_steer: Any, where: str) -> np.ndarray:
+    """Steering angles before the first step, shape (W,), rad: None = every wheel at 0, one
+    angle for all wheels, or one per wheel. Raises InputError (naming ``where``) otherwise."""
+    w = platform.n_wheels
+    if initial_steer is None:
+        return np.zeros(w)
+    try:
+        steer0 = np.broadcast_to(np.asarray(initial_steer, dtype=float), (w,)).copy()
+    except ValueError:
+        raise InputError(
+            f"{where}: initial_steer must be one angle or {w} angles, got {np.shape(initial_steer)}"
+        ) from None
+    if not np.all(np.isfinite(steer0)):
+        raise InputError(f"{where}: initial_steer must be finite")
+    return steer0
+
+
 def simulate(
     platform: Platform,
     commands: Any,
@@ -256,17 +273,7 @@ def simulate(
     n = cmd_raw.shape[0]
     w = platform.n_wheels
     dt = platform.dt
-    if initial_steer is None:
-        steer0 = np.zeros(w)
-    else:
-        try:
-            steer0 = np.broadcast_to(np.asarray(initial_steer, dtype=float), (w,)).copy()
-        except ValueError:
-            raise InputError(
-                f"simulate: initial_steer must have {w} angles, got {np.shape(initial_steer)}"
-            ) from None
-        if not np.all(np.isfinite(steer0)):
-            raise InputError("simulate: initial_steer must be finite")
+    steer0 = initial_angles(platform, initial_steer, "simulate")
 
     finite = np.all(np.isfinite(cmd_raw), axis=1)
     cmd = np.zeros_like(cmd_raw)
