@@ -88,6 +88,7 @@ __all__ = [
     "Solver",
     "Terminal",
     "Weights",
+    "ipopt_receding",
 ]
 
 Solver = Literal["ipopt", "fatrop", "sqpmethod"]
@@ -146,6 +147,37 @@ IPOPT_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "bound_relax_factor": 0.0,
     }
 )
+
+
+def ipopt_receding(barrier: float = 1e-4) -> dict[str, Any]:
+    """IPOPT options of the MPC's receding-horizon solves (over :data:`IPOPT_DEFAULTS`): the
+    barrier parameter held at ``barrier`` instead of being driven to zero.
+
+    An interior-point method warm-starts badly from a point on the boundary of its bounds:
+    when a command change moves the active set of the (nearly bang-bang) optimum, IPOPT
+    driving mu to 0 needed 12-21 iterations from the shifted plan, its steps cut short by the
+    fraction-to-boundary rule. Held at mu = 1e-4, each solve returns the minimiser of the
+    barrier problem -- strictly inside every bound, the equalities (the coordination) still
+    to ``constr_viol_tol`` -- the shifted barrier solution is a centred start for the next,
+    and the hard steps take 5-10 iterations. Closed loop at 20 ms, fallback 0-77 % -> 0-1 %
+    of steps at Care-O-bot's limits, with the exact optimum's tracking (notes/mpc.md, fourth
+    session). 1e-3 and 1e-5 were slower; the planner and a plain :class:`OCP` keep the exact
+    optimum.
+    """
+    if not barrier > 0:
+        raise ValueError(f"barrier must be positive, got {barrier}")
+    push = 1e-4  # the warm start's distance to its bounds, of the order of the barrier's
+    return {
+        "mu_strategy": "monotone",
+        "mu_init": barrier,
+        "mu_target": barrier,
+        "warm_start_bound_push": push,
+        "warm_start_bound_frac": push,
+        "warm_start_slack_bound_push": push,
+        "warm_start_slack_bound_frac": push,
+        "warm_start_mult_bound_push": push,
+    }
+
 
 FATROP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
     {"print_level": 0, "tol": 1e-8, "max_iter": 200}

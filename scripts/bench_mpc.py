@@ -4,9 +4,9 @@ Runs the OCP of :mod:`icmplan.ocp` in a receding-horizon loop on bundled command
 (the setpoints executed exactly, as the wheel modules do with feasible setpoints; warm-started
 from the shifted previous solution) and prints per-step solve time (median, p95, p99, max, ms),
 iterations, failures, and the ratio of each median and p99 to do-mpc's on the same OCP written
-with do-mpc's discrete-time model (same variables, constraints, cost, IPOPT options) in the
-same run. do-mpc is a benchmark-only dependency (``pip install -e '.[bench]'``); without it the
-do-mpc rows are skipped.
+with do-mpc's discrete-time model (same variables, constraints, cost, and the MPC's IPOPT
+options) in the same run. do-mpc is a benchmark-only dependency (``pip install -e '.[bench]'``);
+without it the do-mpc rows are skipped.
 
     python scripts/bench_mpc.py [--horizons 10 20 40] [--steps 300] [--quick]
 """
@@ -23,7 +23,7 @@ import numpy as np
 
 from icmplan import Platform
 from icmplan.controllers.base import WheelState
-from icmplan.ocp import IPOPT_DEFAULTS, OCP, OCPSpec
+from icmplan.ocp import IPOPT_DEFAULTS, OCP, OCPSpec, ipopt_receding
 from icmplan.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,10 +32,13 @@ ROOT = Path(__file__).resolve().parent.parent
 #: from rest (step 50) and translation added during it (step 125) -- the hard steps.
 SCENARIOS = (("slalom.toml", 0, 100), ("step90.toml", 100, 200), ("fig10.toml", 20, 170))
 
-#: Solver options measured: label -> OCPSpec keywords.
+#: Solver options measured: label -> OCPSpec keywords. ``ipopt`` is the MPC's default (the
+#: barrier parameter held at 1e-4, ``MPCSettings.barrier``); ``ipopt-exact`` drives it to zero
+#: (a plain OCP, the reference).
 OPTIONS: dict[str, dict[str, Any]] = {
-    "ipopt": {"solver": "ipopt"},
-    "ipopt+jit": {"solver": "ipopt", "jit": True},
+    "ipopt": {"solver": "ipopt", "options": ipopt_receding()},
+    "ipopt+jit": {"solver": "ipopt", "options": ipopt_receding(), "jit": True},
+    "ipopt-exact": {"solver": "ipopt"},
     "fatrop": {"solver": "fatrop"},
     "fatrop+jit": {"solver": "fatrop", "jit": True},
     "sqp": {"solver": "sqpmethod"},
@@ -135,7 +138,8 @@ def run_dompc(platform: Platform, cmds: np.ndarray, n: int) -> dict[str, Any] | 
     model.setup()
     aux = model.aux
     mpc = do_mpc.controller.MPC(model)
-    ipopt = {f"ipopt.{k}": v_ for k, v_ in IPOPT_DEFAULTS.items()}
+    # The IPOPT options of the default row (the MPC's), so the ratio is the implementation's.
+    ipopt = {f"ipopt.{k}": v_ for k, v_ in {**IPOPT_DEFAULTS, **ipopt_receding()}.items()}
     mpc.settings.n_horizon = n
     mpc.settings.t_step = dt
     mpc.settings.store_full_solution = False

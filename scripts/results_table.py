@@ -35,10 +35,12 @@ def platforms() -> dict[str, Platform]:
     return {"care-o-bot-3": cob, "steering/5": slow}
 
 
-#: Column label -> (controller, settings). ``mpc`` is the default (IPOPT, 20 ms budget).
+#: Column label -> (controller, settings). ``mpc`` is the default (IPOPT with its barrier
+#: parameter held at 1e-4, 20 ms budget); ``mpc-inf`` is the reference: IPOPT to the exact
+#: optimum (barrier driven to zero) with no time budget.
 VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
     "mpc-rti": ("mpc", {"solver": "rti"}),
-    "mpc-inf": ("mpc", {"budget_ms": 1e9}),
+    "mpc-inf": ("mpc", {"budget_ms": 1e9, "barrier": None}),
 }
 
 

@@ -12,7 +12,7 @@ import pytest
 from icmplan import Platform, estimate_twist, wheel_setpoints
 from icmplan.controllers.base import WheelState
 from icmplan.kinematics import twist_to_icm
-from icmplan.ocp import OCP, Guess, OCPSpec, Weights
+from icmplan.ocp import OCP, Guess, OCPSpec, Weights, ipopt_receding
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +86,29 @@ def test_translation_step_gives_the_bang_bang_steering_profile(cob: Platform) ->
     arrive = int(np.argmax(np.abs(s - math.pi / 2) < 0.01))
     assert arrive * dt <= 1.2 * t_opt
     assert np.max(s) < math.pi / 2 + 0.05  # the damping keeps the overshoot small
+
+
+def test_held_barrier_gives_a_feasible_near_optimum_inside_the_bounds(cob: Platform) -> None:
+    """The MPC's IPOPT options (barrier parameter held at 1e-4) on the bang-bang problem:
+    strictly inside the bounds, coordinated, the exact optimum's steering to 0.01 rad (the
+    switch is smoothed: accelerations differ by up to 0.17 of the limit there), and a cost
+    within 0.1 % of the exact optimum's (measured 0.086 %)."""
+    n = 30
+    cmds = np.tile([0.0, 0.3, 0.0], (n, 1))
+    state = WheelState.at_rest(cob)
+    exact = OCP(OCPSpec(cob, horizon=n)).solve(state, cmds)
+    held = OCP(OCPSpec(cob, horizon=n, options=ipopt_receding(1e-4))).solve(state, cmds)
+    assert exact.success and held.success, (exact.status, held.status)
+    lim = cob.limits
+    acc = held.steer_accel / lim.steer_accel
+    assert np.max(np.abs(acc)) < 1.0  # strictly inside: the barrier's interior point
+    np.testing.assert_allclose(acc, exact.steer_accel / lim.steer_accel, atol=0.2)
+    np.testing.assert_allclose(held.steer, exact.steer, atol=0.01)
+    _, slip = estimate_twist(cob, held.steer, held.speed)
+    assert np.max(slip) < 1e-8
+    assert 0.0 <= held.cost - exact.cost < 1e-3 * exact.cost
+    with pytest.raises(ValueError, match="barrier"):
+        ipopt_receding(0.0)
 
 
 def test_reversing_keeps_the_wheels_and_passes_rho_through_zero(cob: Platform) -> None:

@@ -3,10 +3,11 @@
 Each control period :class:`MPCController` solves the optimal-control problem of
 :mod:`icmplan.ocp` from the measured wheel state (which equals the previous setpoint when the
 modules executed it exactly) for the command held over the horizon, or previewed where the
-scenario knows the future, warm-started from the previous solution shifted by one period. It
-sends the first node: steering angles and speeds that agree on one ICM and respect the
-steering-rate, steering-acceleration, drive-speed (with the compensation term) and
-drive-acceleration limits.
+scenario knows the future, warm-started from the previous solution shifted by one period
+(IPOPT, the default, with its barrier parameter held at ``MPCSettings.barrier`` so that the
+shifted plan is a centred start: :func:`icmplan.ocp.ipopt_receding`). It sends the first
+node: steering angles and speeds that agree on one ICM and respect the steering-rate,
+steering-acceleration, drive-speed (with the compensation term) and drive-acceleration limits.
 
 When the solver reports failure or infeasibility, or the step overruns its time budget, that
 step uses the paper's PID output (:class:`~icmplan.controllers.pid.PIDController`) with its
@@ -34,7 +35,7 @@ import numpy as np
 from icmplan.controllers.base import Mode, Setpoint, WheelState
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
-from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights, ipopt_receding
 from icmplan.platform import Platform
 
 __all__ = ["SOLVERS", "MPCController", "MPCSettings"]
@@ -85,8 +86,13 @@ class MPCSettings:
     deadband, deadband_exit : float
         Hysteresis on the command's |t*|, m/s: below ``deadband`` it is zero until it exceeds
         ``deadband_exit``.
+    barrier : float or None
+        IPOPT only: its barrier parameter is held at this value
+        (:func:`icmplan.ocp.ipopt_receding`), so that each solve warm-starts from a centred
+        plan; None drives it to zero (the exact optimum, which overruns the budget on command
+        changes: fallback 0-77 % of steps against 0-1 % with 1e-4).
     options : dict
-        Solver options (override the defaults of :mod:`icmplan.ocp`).
+        Solver options, over the defaults of :mod:`icmplan.ocp` (and over ``barrier``'s).
     pid : dict
         Settings of the fallback PID (fields of :class:`PIDSettings`).
     """
@@ -107,6 +113,7 @@ class MPCSettings:
     parametrisation: str = "unit"
     deadband: float = 0.01
     deadband_exit: float = 0.02
+    barrier: float | None = 1e-4
     options: Mapping[str, Any] = field(default_factory=dict)
     pid: Mapping[str, Any] = field(default_factory=dict)
 
@@ -133,6 +140,14 @@ class MPCSettings:
             raise InputError(
                 f"controller 'mpc': budget_ms must be positive, got {self.budget_ms!r}"
             )
+        if self.barrier is not None and not (
+            isinstance(self.barrier, int | float)
+            and not isinstance(self.barrier, bool)
+            and self.barrier > 0
+        ):
+            raise InputError(
+                f"controller 'mpc': barrier must be positive or None, got {self.barrier!r}"
+            )
         if self.terminal not in ("none", "steer_stop", "rest"):
             raise InputError(f"controller 'mpc': unknown terminal {self.terminal!r}")
         if self.parametrisation not in ("unit", "spherical"):
@@ -141,6 +156,13 @@ class MPCSettings:
             raise InputError("controller 'mpc': need 0 ≤ deadband ≤ deadband_exit")
         object.__setattr__(self, "options", dict(self.options))
         object.__setattr__(self, "pid", dict(self.pid))
+
+    def solver_options(self) -> dict[str, Any]:
+        """The OCP's solver options: ``options`` over, for IPOPT with a ``barrier``,
+        :func:`icmplan.ocp.ipopt_receding`."""
+        if self.solver == "ipopt" and self.barrier is not None:
+            return {**ipopt_receding(self.barrier), **self.options}
+        return dict(self.options)
 
     def ocp_spec(self, platform: Platform) -> OCPSpec:
         """The OCP these settings describe."""
@@ -157,7 +179,7 @@ class MPCSettings:
             solver="sqpmethod" if self.solver == "rti" else self.solver,  # type: ignore[arg-type]
             rti=self.solver == "rti",
             rti_steps=self.rti_steps,
-            options=self.options,
+            options=self.solver_options(),
             parametrisation=self.parametrisation,  # type: ignore[arg-type]
             lateral_accel=self.lateral_accel,
             terminal=self.terminal,  # type: ignore[arg-type]
