@@ -902,6 +902,21 @@ class OCP:
                 status = status + " (non-finite)"
         return self._result(xv, lam_x, lam_g, state, ok, status, message, solve_ms, stats, cost)
 
+    def first_node_slack(self, result: OCPResult) -> float:
+        """The largest coordination slack of node 0 (0 without slacks): how far the setpoint
+        of a soft solve is from agreeing on one ICM."""
+        if not self.n_slack:
+            return 0.0
+        w = self.n_wheels
+        sig = result.guess.x[self._i_slack[0]]
+        # violation = slack+ − slack− (both are ~mu/penalty inside the barrier, not zero)
+        return float(
+            max(
+                np.max(np.abs(sig[:w] - sig[w : 2 * w])),
+                np.max(np.abs(sig[2 * w : 3 * w] - sig[3 * w :])),
+            )
+        )
+
     def _rti_accept(self) -> tuple[bool, str]:
         """Real-time iteration: accept the one SQP step when node 0 (the setpoint sent) meets
         its constraints to ``RTI_TOL``; the rest of the plan only warm-starts the next step."""

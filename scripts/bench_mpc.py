@@ -23,6 +23,7 @@ import numpy as np
 
 from icmplan import Platform
 from icmplan.controllers.base import WheelState
+from icmplan.controllers.mpc import MPCSettings
 from icmplan.ocp import IPOPT_DEFAULTS, OCP, OCPSpec, ipopt_receding
 from icmplan.scenario import load_scenario
 
@@ -32,9 +33,10 @@ ROOT = Path(__file__).resolve().parent.parent
 #: from rest (step 50) and translation added during it (step 125) -- the hard steps.
 SCENARIOS = (("slalom.toml", 0, 100), ("step90.toml", 100, 200), ("fig10.toml", 20, 170))
 
+#: The MPC's cost weights (``MPCSettings``), used by every option and by do-mpc.
+MPC_WEIGHTS = MPCSettings().ocp_spec(Platform.care_o_bot_3()).weights
 #: Solver options measured: label -> OCPSpec keywords. ``ipopt`` is the MPC's default (the
-#: barrier parameter held at 1e-4, ``MPCSettings.barrier``); ``ipopt-exact`` drives it to zero
-#: (a plain OCP, the reference).
+#: barrier parameter held at 1e-4, ``MPCSettings.barrier``); ``ipopt-exact`` drives it to zero.
 OPTIONS: dict[str, dict[str, Any]] = {
     "ipopt": {"solver": "ipopt", "options": ipopt_receding()},
     "ipopt+jit": {"solver": "ipopt", "options": ipopt_receding(), "jit": True},
@@ -67,7 +69,7 @@ def window(c: np.ndarray, k: int, n: int) -> np.ndarray:
 
 
 def run_icmplan(platform: Platform, cmds: np.ndarray, n: int, kw: dict[str, Any]) -> dict[str, Any]:
-    ocp = OCP(OCPSpec(platform, horizon=n, **kw))
+    ocp = OCP(OCPSpec(platform, horizon=n, weights=MPC_WEIGHTS, **kw))
     state = WheelState.at_rest(platform)
     guess = None
     ms, its, fails = [], [], 0
@@ -93,12 +95,11 @@ def run_dompc(platform: Platform, cmds: np.ndarray, n: int) -> dict[str, Any] | 
     import casadi as ca
 
     from icmplan.kinematics import axis_velocities, unscaled_twist
-    from icmplan.ocp import Weights
 
     p = platform
     lim = p.limits
     w, dt, dm = p.n_wheels, p.dt, p.d_max
-    wts = Weights()
+    wts = MPC_WEIGHTS
     spec = OCPSpec(p, horizon=n)
     model = do_mpc.model.Model("discrete", "SX")
     s = model.set_variable("_x", "s", (w, 1))

@@ -159,3 +159,18 @@ def test_rti_option_sends_coordinated_setpoints_within_the_limits(cob: Platform)
     assert opt.mean() > 0.8  # the RTI iterate is accepted on most steps
     assert np.max(run.slip[opt]) < 1e-6
     assert s["tracking_rms"] < 0.05
+
+
+def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Platform) -> None:
+    """Wheels that agree on no ICM cannot be coordinated within one step of the steering
+    acceleration limit: the MPC's soft solves restore coordination over several steps, and it
+    keeps solving soft until its first node is coordinated (a hard solve before that is
+    infeasible and would fall back)."""
+    t = np.arange(0.0, 1.0, cob.dt)
+    cmds = np.stack([0.3 + 0 * t, 0.1 + 0 * t, 0 * t], axis=1)
+    ctrl = MPCController(cob, MPCSettings(horizon=10, budget_ms=1e9))
+    run = simulate(cob, cmds, ctrl, initial_steer=np.array([0.3, -0.2, 0.1, 0.0]))
+    assert np.all(run.mode == int(Mode.OPTIMISER))
+    assert summarize(run)["violations"] == 0
+    assert run.slip[0] > 1e-3  # the first setpoints cannot agree yet
+    assert np.max(run.slip[len(t) // 2 :]) < 1e-6

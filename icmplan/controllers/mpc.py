@@ -46,6 +46,9 @@ SOLVERS = ("ipopt", "fatrop", "sqpmethod", "rti")
 #: Relative tolerance on the limits when checking the optimiser's first node; beyond it the step
 #: is treated as a solver failure (the run file's violation threshold is 1e-6).
 _CHECK_RTOL = 1e-7
+#: A solved first node whose coordination slacks exceed this (m/s, or m/s per unit rho) was
+#: not coordinated yet: the next solve stays soft.
+_SLACK_TOL = 1e-9
 #: SQP steps of a real-time-iteration solve that starts off its plan.
 _RTI_RECOVERY = 4
 
@@ -77,7 +80,11 @@ class MPCSettings:
     preview : bool
         Use the previewed commands where the simulator gives them (else hold the command).
     w_track, w_steer_accel, w_drive_accel, w_steer_rate, w_lateral : float
-        Cost weights (:class:`icmplan.ocp.Weights`).
+        Cost weights (:class:`icmplan.ocp.Weights`). The MPC's ``w_steer_accel`` is 3e-3
+        against the OCP's 1e-6: a nearly bang-bang optimum moves a lot per step, and at 5×
+        slower steering its solves overran the budget often enough to spiral into fallbacks
+        (rosette 68 %, near_axis 27 %; with 3e-3 ≤ 1 % on every scenario), while the 90° step
+        stays within 1.02× its bound (notes/mpc.md, fourth session).
     lateral_accel : float or None
         Hard bound on ``|v·steer_rate|``, m/s² (None: cost term only).
     terminal : "none" | "steer_stop" | "rest"
@@ -104,7 +111,7 @@ class MPCSettings:
     jit: bool = False
     preview: bool = True
     w_track: float = 1.0
-    w_steer_accel: float = 1e-6
+    w_steer_accel: float = 3e-3
     w_drive_accel: float = 1e-6
     w_steer_rate: float = 3e-2
     w_lateral: float = 1e-2
@@ -213,6 +220,15 @@ class MPCController:
         except TypeError as exc:
             raise InputError(f"controller 'mpc': bad pid settings: {exc}") from None
         self._clear()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One solve at rest, discarded: the solver's first call allocates its workspace
+        (~15 ms at N = 20, more than the budget), which a controller pays before its loop."""
+        rest = WheelState.at_rest(self.platform)
+        zero = np.zeros((self.config.horizon, 3))
+        self.ocp.solve(rest, zero, soft=True)
+        self.ocp.solve(rest, zero, soft=False)
 
     def _clear(self) -> None:
         """The per-run state: no plan yet, deadband holding, the first solve soft."""
@@ -270,7 +286,10 @@ class MPCController:
             info = {"reason": reason, "status": res.status, "iterations": res.iterations}
             return Setpoint(sp.steer, sp.speed, sp.icm, Mode.FALLBACK, ms, info)
         self._guess = self.ocp.shift(res.guess)
-        self._soft = False
+        # A soft solve from uncoordinated wheels restores coordination over a few steps (the
+        # steering acceleration limit): until its first node is coordinated, the next solve
+        # must be soft too, else it is infeasible and falls back again.
+        self._soft = self.ocp.first_node_slack(res) > _SLACK_TOL
         steer, speed = self._clip(res.steer[0], res.speed[0], state)
         icm = res.icm[0].copy()
         self.pid.sync(icm)
