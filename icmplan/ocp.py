@@ -902,9 +902,9 @@ class OCP:
                 status = status + " (non-finite)"
         return self._result(xv, lam_x, lam_g, state, ok, status, message, solve_ms, stats, cost)
 
-    def first_node_slack(self, result: OCPResult) -> float:
-        """The largest coordination slack of node 0 (0 without slacks): how far the setpoint
-        of a soft solve is from agreeing on one ICM."""
+    def first_node_violation(self, result: OCPResult) -> float:
+        """The largest coordination violation of node 0 in a soft solve (slack+ − slack−; 0
+        without slacks): how far the setpoint sent is from agreeing on one ICM."""
         if not self.n_slack:
             return 0.0
         w = self.n_wheels

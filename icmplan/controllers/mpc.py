@@ -46,8 +46,8 @@ SOLVERS = ("ipopt", "fatrop", "sqpmethod", "rti")
 #: Relative tolerance on the limits when checking the optimiser's first node; beyond it the step
 #: is treated as a solver failure (the run file's violation threshold is 1e-6).
 _CHECK_RTOL = 1e-7
-#: A solved first node whose coordination slacks exceed this (m/s, or m/s per unit rho) was
-#: not coordinated yet: the next solve stays soft.
+#: A solved first node whose coordination violation (OCP.first_node_violation; m/s, or m/s
+#: per unit rho) exceeds this was not coordinated yet: the next solve stays soft.
 _SLACK_TOL = 1e-9
 #: SQP steps of a real-time-iteration solve that starts off its plan.
 _RTI_RECOVERY = 4
@@ -289,7 +289,7 @@ class MPCController:
         # A soft solve from uncoordinated wheels restores coordination over a few steps (the
         # steering acceleration limit): until its first node is coordinated, the next solve
         # must be soft too, else it is infeasible and falls back again.
-        self._soft = self.ocp.first_node_slack(res) > _SLACK_TOL
+        self._soft = self.ocp.first_node_violation(res) > _SLACK_TOL
         steer, speed = self._clip(res.steer[0], res.speed[0], state)
         icm = res.icm[0].copy()
         self.pid.sync(icm)
