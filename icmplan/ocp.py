@@ -635,7 +635,7 @@ class OCP:
         self._i_dir = base[:, None] + 2 * w + 1 + np.arange(self.nd)
         self._i_slack = base[:, None] + 2 * w + 1 + self.nd + np.arange(self.n_slack)
         self._ubx_soft = self._ubx.copy()
-        self._ubx_soft[self._i_slack.ravel()] = 10.0  # finite for fatrop; |violation| ≲ 3
+        self._ubx_soft[self._i_slack.ravel()] = 10.0  # above any violation (≲ 3)
         # Zero-copy calls through persistent arrays (Function.buffer): converting the eight
         # numpy inputs to DM and the outputs back took ~0.8 ms per call, a third of an RTI
         # step (notes/mpc.md).
@@ -839,17 +839,14 @@ class OCP:
         *,
         soft: bool = False,
         rti_steps: int | None = None,
-        max_ms: float | None = None,
     ) -> OCPResult:
         """Solve from the measured ``state`` for the command twists ``commands`` (N, 3).
 
         ``guess`` = None uses :meth:`guess_hold`. ``soft`` opens the coordination slacks
         (``OCPSpec.slip_penalty``) for a state whose wheels may agree on no ICM.
-        ``rti_steps`` overrides ``OCPSpec.rti_steps`` for this solve. ``max_ms`` is
-        not enforced here (the caller measures ``solve_ms``); it is kept for solvers with a
-        wall-time option.
+        ``rti_steps`` overrides ``OCPSpec.rti_steps`` for this solve. The time budget is the
+        caller's: it measures ``solve_ms``.
         """
-        del max_ms
         if guess is None:
             guess = self.guess_hold(state, commands)
         t0 = time.perf_counter()

@@ -48,7 +48,7 @@ SOLVERS = ("ipopt", "fatrop", "sqpmethod", "rti")
 _CHECK_RTOL = 1e-7
 #: A solved first node whose coordination violation (OCP.first_node_violation; m/s, or m/s
 #: per unit rho) exceeds this was not coordinated yet: the next solve stays soft.
-_SLACK_TOL = 1e-9
+_COORD_TOL = 1e-9
 #: SQP steps of a real-time-iteration solve that starts off its plan.
 _RTI_RECOVERY = 4
 
@@ -223,8 +223,9 @@ class MPCController:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """One solve at rest, discarded: the solver's first call allocates its workspace
-        (~15 ms at N = 20, more than the budget), which a controller pays before its loop."""
+        """A soft and a hard solve at rest, discarded: the solver's first call allocates its
+        workspace (~15 ms at N = 20, more than the budget), which a controller pays before its
+        loop."""
         rest = WheelState.at_rest(self.platform)
         zero = np.zeros((self.config.horizon, 3))
         self.ocp.solve(rest, zero, soft=True)
@@ -289,7 +290,7 @@ class MPCController:
         # A soft solve from uncoordinated wheels restores coordination over a few steps (the
         # steering acceleration limit): until its first node is coordinated, the next solve
         # must be soft too, else it is infeasible and falls back again.
-        self._soft = self.ocp.first_node_violation(res) > _SLACK_TOL
+        self._soft = self.ocp.first_node_violation(res) > _COORD_TOL
         steer, speed = self._clip(res.steer[0], res.speed[0], state)
         icm = res.icm[0].copy()
         self.pid.sync(icm)
