@@ -75,9 +75,9 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from icmplan.controllers.base import WheelState
 from icmplan.kinematics import axis_velocities, icm_to_twist, unscaled_twist
 from icmplan.platform import Platform
+from icmplan.state import WheelState
 
 __all__ = [
     "OCP",

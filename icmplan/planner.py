@@ -102,7 +102,6 @@ import casadi as ca
 import numpy as np
 
 import icmplan
-from icmplan.controllers.base import WheelState
 from icmplan.errors import InputError
 from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses, wheel_setpoints
 from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
@@ -110,6 +109,7 @@ from icmplan.platform import Platform
 from icmplan.runfile import Run, count_flips, summarize
 from icmplan.scenario import Obstacle, PoseTask, Scenario
 from icmplan.sim import WheelModules, initial_angles
+from icmplan.state import WheelState
 
 __all__ = [
     "Baseline",

@@ -19,11 +19,12 @@ from typing import Any, Protocol
 import numpy as np
 
 import icmplan
-from icmplan.controllers.base import Controller, Mode, Setpoint, WheelState
+from icmplan.controllers.base import Controller
 from icmplan.errors import InputError
 from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses, twist_to_icm
 from icmplan.platform import Platform
 from icmplan.runfile import Run
+from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = ["Smoother", "WheelModules", "initial_angles", "safe_stop", "simulate"]
 

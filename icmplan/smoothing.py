@@ -91,9 +91,9 @@ from typing import Any, Literal
 import numpy as np
 import ruckig
 
-from icmplan.controllers.base import Setpoint, WheelState
 from icmplan.kinematics import estimate_twist, twist_to_icm
 from icmplan.platform import Platform
+from icmplan.state import Setpoint, WheelState
 
 __all__ = [
     "Estimate",

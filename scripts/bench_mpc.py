@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 
 from icmplan import Platform
-from icmplan.controllers.base import WheelState
 from icmplan.controllers.mpc import MPCSettings
 from icmplan.ocp import IPOPT_DEFAULTS, OCP, OCPSpec, ipopt_receding
 from icmplan.scenario import load_scenario
+from icmplan.state import WheelState
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Command stream: (file, first step, last step) pieces, back to back: steady slalom driving,

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from icmplan import Platform, estimate_twist, wheel_setpoints
-from icmplan.controllers.base import WheelState
 from icmplan.kinematics import twist_to_icm
 from icmplan.ocp import OCP, Guess, OCPSpec, Weights, ipopt_receding
+from icmplan.state import WheelState
 
 
 @pytest.fixture(scope="module")

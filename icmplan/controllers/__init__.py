@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from icmplan.controllers.base import Controller, Mode, Setpoint, WheelState
+from icmplan.controllers.base import Controller
 from icmplan.controllers.baselines import (
     CartesianController,
     FilterSettings,
@@ -22,6 +22,7 @@ from icmplan.controllers.baselines import (
 from icmplan.controllers.pid import PIDController, PIDGains, PIDSettings
 from icmplan.errors import InputError
 from icmplan.platform import Platform
+from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = [
     "CONTROLLER_NAMES",

@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.controllers.base import Mode, Setpoint, WheelState
 from icmplan.errors import InputError
 from icmplan.kinematics import estimate_twist, twist_to_icm, wheel_setpoints
 from icmplan.platform import Platform
+from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = [
     "ICM_SPEED_EPS",

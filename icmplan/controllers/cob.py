@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.controllers.base import Mode, Setpoint, WheelState
 from icmplan.kinematics import steering_directions, twist_to_icm
 from icmplan.platform import Platform
+from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = ["CobController", "CobSettings"]
 

@@ -32,11 +32,11 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.controllers.base import Mode, Setpoint, WheelState
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
 from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights, ipopt_receding
 from icmplan.platform import Platform
+from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = ["SOLVERS", "MPCController", "MPCSettings"]
 

@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.controllers.base import Mode, Setpoint, WheelState
 from icmplan.controllers.baselines import (
     command_icm,
     icm_from_state,
@@ -43,6 +42,7 @@ from icmplan.controllers.baselines import (
 )
 from icmplan.errors import InputError
 from icmplan.platform import Platform
+from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = ["PIDController", "PIDGains", "PIDSettings"]
 
