@@ -33,11 +33,14 @@ from icmplan.platform import Platform
 
 __all__ = [
     "axis_velocities",
+    "canonical_icm",
     "clamp_command",
     "drive_command",
     "estimate_twist",
+    "flip_icm",
     "icm_to_twist",
     "integrate_poses",
+    "nearest_branch",
     "planar_icm",
     "polar_icm",
     "scaled_twist",
@@ -45,9 +48,11 @@ __all__ = [
     "steering_directions",
     "twist_to_icm",
     "unscaled_twist",
+    "wheel_direction",
     "wheel_icm",
     "wheel_rates",
     "wheel_setpoints",
+    "wrap_angle",
 ]
 
 #: Below this axis speed, m/s, a wheel's steering angle is undefined (the ICM sits on its
@@ -178,6 +183,62 @@ def polar_icm(twist: Any) -> np.ndarray:
     return np.stack([r, np.arctan2(vx, -vy)], axis=-1)
 
 
+def wrap_angle(a: Any) -> Any:
+    """Angle(s) mapped to the half-open interval (−pi, pi], rad.
+
+    The one wrap of the package: (−pi, pi] is the range of ``phi`` from :func:`twist_to_icm`
+    (``atan2``'s range), so a wrapped phi and a freshly computed one compare directly; −pi
+    maps to +pi. Returns a float for a scalar, an ndarray otherwise (numpy only).
+    """
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def flip_icm(icm: Any) -> np.ndarray:
+    """``(−rho, phi + pi, −theta)``: the other spherical coordinates of the same twist.
+
+    ``icm_to_twist`` gives the same twist for both (paper eqs. 10–12); phi of the result is
+    wrapped to (−pi, pi] (:func:`wrap_angle`).
+
+    Parameters
+    ----------
+    icm : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+    """
+    a = np.array(icm, dtype=float, copy=True)
+    a[..., 0] = -a[..., 0]
+    a[..., 1] = wrap_angle(a[..., 1] + np.pi)
+    a[..., 2] = -a[..., 2]
+    return a
+
+
+def canonical_icm(icm: Any) -> np.ndarray:
+    """The same twist's ICM with ``rho ≥ 0``, ``phi`` in (−pi, pi], ``theta`` in [−pi/2, pi/2].
+
+    A controller may carry a signed rho or an unwrapped phi to stay continuous; this is the one
+    form of paper eqs. 7–9 (what :func:`twist_to_icm` returns), for comparing and showing ICMs.
+    Where rho < 0 the ICM is flipped (:func:`flip_icm`); phi is wrapped everywhere.
+
+    Parameters
+    ----------
+    icm : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+    """
+    a = np.array(icm, dtype=float, copy=True)
+    neg = a[..., 0] < 0
+    a[..., 0] = np.abs(a[..., 0])
+    a[..., 1] = np.where(neg, a[..., 1] + np.pi, a[..., 1])
+    a[..., 2] = np.where(neg, -a[..., 2], a[..., 2])
+    a[..., 1] = wrap_angle(a[..., 1])
+    return a
+
+
 def clamp_command(platform: Platform, twist: Any) -> tuple[np.ndarray, np.ndarray]:
     """Scale a command down as a whole until the platform's command limits hold (SPEC §4).
 
@@ -270,12 +331,76 @@ def wheel_setpoints(platform: Platform, icm: Any, measured_steer: Any) -> tuple[
         ops = _Np
         meas = np.asarray(measured_steer, dtype=float)
         wd = twist[..., 2:3] * d
-    s0 = ops.arctan2(ay, ax)
-    k = ops.floor((meas - s0) / np.pi + 0.5)
-    moving = ops.sqrt(ax * ax + ay * ay) > SINGULAR_SPEED
-    steer = ops.where(moving, s0 + np.pi * k, meas + 0.0 * s0)
+    steer = nearest_branch(ops.arctan2(ay, ax), ops.sqrt(ax * ax + ay * ay), meas)
     speed = ax * ops.cos(steer) + ay * ops.sin(steer) + wd
     return steer, speed
+
+
+def nearest_branch(s0: Any, axis_speed: Any, measured: Any) -> Any:
+    """Of the steering angles ``s0 + k·pi`` (both branches, eq. 23), the one nearest ``measured``.
+
+    Parameters
+    ----------
+    s0 : array_like, shape (..., W), or CasADi W-vector
+        Unbranched steering direction, rad (e.g. from :func:`steering_directions`).
+    axis_speed : like ``s0``
+        Speed of each steering axis, m/s. At or below :data:`SINGULAR_SPEED` the direction is
+        undefined (the ICM on that steering axis, or standstill) and ``measured`` is kept.
+    measured : like ``s0``
+        Current steering angles, rad, continuous (not wrapped).
+
+    Returns
+    -------
+    steer : like ``s0``, rad
+        Continuous across wrap-around: within pi/2 of ``measured`` where the wheel moves.
+    """
+    ops: Any = _Ca if _is_casadi(s0) or _is_casadi(axis_speed) or _is_casadi(measured) else _Np
+    k = ops.floor((measured - s0) / np.pi + 0.5)
+    return ops.where(axis_speed > SINGULAR_SPEED, s0 + np.pi * k, measured + 0.0 * s0)
+
+
+def wheel_direction(platform: Platform, steer: Any) -> tuple[np.ndarray, float]:
+    """Unit scaled-twist direction the steering angles agree on, and their disagreement.
+
+    Each wheel's no-side-slip condition (velocity along its axle zero) is linear in the scaled
+    twist ``u = t* = (vx, vy, omega·d_max)``: ``−sin s·vx + cos s·vy + (x·cos s + y·sin s)·u_z /
+    d_max = 0`` (the axle component is the same at the steering axis and at an off-centred
+    contact point). The direction is the right singular vector of the smallest singular value
+    of these W rows; that singular value measures the disagreement (0: the wheels agree on one
+    ICM; 0 for two wheels, which always agree on a line of directions).
+
+    Sign convention (the one for the package): ``u`` is signed so that the wheels roll forward
+    on the whole, ``Σ_w (rolling speed of wheel w at u) ≥ 0``, with rolling speed the contact
+    point's velocity along ``(cos s, sin s)``.
+
+    Parameters
+    ----------
+    platform : Platform
+    steer : array_like, shape (W,)
+        Steering angles, rad.
+
+    Returns
+    -------
+    u : ndarray, shape (3,)
+        Unit vector, ``(vx, vy, omega·d_max)`` per unit speed.
+    residual : float
+        Smallest singular value, m/s per unit speed (0 with fewer than three wheels).
+    """
+    s = np.asarray(steer, dtype=float)
+    xy = platform.axes
+    d = platform.offsets
+    cs, sn = np.cos(s), np.sin(s)
+    cx = xy[:, 0] + d * sn
+    cy = xy[:, 1] - d * cs
+    # Lateral (axle) and rolling rows in the scaled twist t* = (vx, vy, omega·d_max).
+    lateral = np.stack([-sn, cs, (cx * cs + cy * sn) / platform.d_max], axis=-1)
+    rolling = np.stack([cs, sn, (cx * sn - cy * cs) / platform.d_max], axis=-1)
+    _, sv, vt = np.linalg.svd(lateral)
+    u = vt[-1]
+    if np.sum(rolling @ u) < 0.0:
+        u = -u
+    residual = float(sv[-1]) if len(sv) == 3 else 0.0
+    return u, residual
 
 
 def wheel_icm(platform: Platform, icm: Any, steer: Any) -> np.ndarray:

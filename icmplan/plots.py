@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import IO, Any, Protocol
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -29,7 +27,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from icmplan.errors import InputError
-from icmplan.kinematics import integrate_poses, planar_icm, twist_to_icm
+from icmplan.fileio import atomic_write
+from icmplan.kinematics import canonical_icm, integrate_poses, planar_icm, twist_to_icm
 from icmplan.platform import Platform
 
 __all__ = [
@@ -178,21 +177,6 @@ def _nan_breaks(x: np.ndarray, y: np.ndarray, breaks: np.ndarray) -> tuple[np.nd
         np.insert(np.asarray(x, dtype=float), idx, np.nan, axis=0),
         np.insert(np.asarray(y, dtype=float), idx, np.nan, axis=0),
     )
-
-
-def canonical_icm(icm: np.ndarray) -> np.ndarray:
-    """The same twist's ICM with ``rho ≥ 0``, ``phi`` in (−pi, pi], ``theta`` in [−pi/2, pi/2].
-
-    A controller may carry a signed rho or an unwrapped phi to stay continuous; the figures show
-    every run in the one form of paper eqs. 7–9 so that runs and command compare directly.
-    """
-    a = np.array(icm, dtype=float, copy=True)
-    neg = a[..., 0] < 0
-    a[..., 0] = np.abs(a[..., 0])
-    a[..., 1] = np.where(neg, a[..., 1] + np.pi, a[..., 1])
-    a[..., 2] = np.where(neg, -a[..., 2], a[..., 2])
-    a[..., 1] = np.pi - np.mod(np.pi - a[..., 1], 2 * np.pi)
-    return a
 
 
 def draw_limits(ax: Axes, limit: float, label: str, unit: str) -> None:
@@ -704,15 +688,8 @@ def save(fig: Figure, path: str | Path, *, dpi: float = 120) -> Path:
     """
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower() or "png"
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write figure ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format=fmt, dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+
+    def write(fh: IO[bytes]) -> None:
+        fig.savefig(fh, format=fmt, dpi=dpi)
+
+    return atomic_write(path, write, "figure")

@@ -21,6 +21,7 @@ from typing import Any, Literal
 from icmplan import plots, sim
 from icmplan.controllers import make_controller
 from icmplan.errors import InputError
+from icmplan.fileio import atomic_write_text
 from icmplan.platform import Platform, load_platform
 from icmplan.runfile import Run, format_summary, summarize, write_summary_json
 from icmplan.scenario import Scenario, load_scenario
@@ -143,21 +144,6 @@ def _make_dir(out_dir: Path) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out_dir}: cannot create output directory ({exc.strerror})") from None
-
-
-def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` atomically: a temporary file beside ``path`` renamed onto it."""
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # --------------------------------------------------------------------------- table
@@ -330,7 +316,7 @@ def run_compare(
     write_summary_json(summary_doc, path)
     written[path.name] = path
     path = out / "table.txt"
-    _write_text(path, table)
+    atomic_write_text(path, table)
     written[path.name] = path
 
     if runs and figures:

@@ -13,7 +13,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -21,6 +21,7 @@ from typing import IO, Any
 import numpy as np
 
 from icmplan.errors import InputError
+from icmplan.fileio import atomic_write
 
 __all__ = [
     "ARRAY_KEYS",
@@ -222,7 +223,7 @@ class Run:
         def write(f: IO[bytes]) -> None:
             np.savez(f, **data)
 
-        _atomic_write(path, write)
+        atomic_write(check_writable(path), write)
 
 
 def _json_default(o: Any) -> Any:
@@ -266,30 +267,6 @@ def check_writable(path: str | Path) -> Path:
     os.close(fd)
     os.unlink(probe)
     return p
-
-
-def _atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
-    p = check_writable(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except OSError as exc:
-        _unlink_quietly(tmp)
-        raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
-    except BaseException:
-        _unlink_quietly(tmp)
-        raise
-
-
-def _unlink_quietly(path: str) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass
 
 
 def load_run(path: str | Path) -> Run:
@@ -440,7 +417,7 @@ def write_summary_json(summary: Mapping[str, Any], path: str | Path) -> None:
     def write(f: IO[bytes]) -> None:
         f.write(text.encode("utf-8"))
 
-    _atomic_write(path, write)
+    atomic_write(check_writable(path), write)
 
 
 # (key, unit) rows of the text table, labelled by their JSON keys so the two read alike;

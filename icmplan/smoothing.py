@@ -91,7 +91,7 @@ from typing import Any, Literal
 import numpy as np
 import ruckig
 
-from icmplan.kinematics import estimate_twist, twist_to_icm
+from icmplan.kinematics import estimate_twist, flip_icm, twist_to_icm
 from icmplan.platform import Platform
 from icmplan.state import Setpoint, WheelState
 
@@ -739,9 +739,7 @@ def _estimate_icm(
     twist, _ = estimate_twist(platform, steer, speed)
     icm = np.asarray(twist_to_icm(twist, platform.d_max), dtype=float)
     if like.shape == (3,) and bool(np.all(np.isfinite(like))) and like[0] < 0.0:
-        # (−rho, phi + pi, −theta) is the same twist.
-        phi = math.remainder(float(icm[1]) + math.pi, 2.0 * math.pi)
-        icm = np.array([-icm[0], phi, -icm[2]])
+        icm = flip_icm(icm)  # the same twist with the controller's sign of rho
     return icm
 
 

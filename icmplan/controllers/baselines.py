@@ -23,7 +23,13 @@ from typing import Any
 import numpy as np
 
 from icmplan.errors import InputError
-from icmplan.kinematics import estimate_twist, twist_to_icm, wheel_setpoints
+from icmplan.kinematics import (
+    estimate_twist,
+    twist_to_icm,
+    wheel_direction,
+    wheel_setpoints,
+    wrap_angle,
+)
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
 
@@ -43,12 +49,6 @@ __all__ = [
 ICM_SPEED_EPS = 1e-6
 
 
-def wrap_angle(a: Any) -> Any:
-    """Angle(s) mapped to (−pi, pi]."""
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
-    return float(w) if np.ndim(w) == 0 else w
-
-
 def setpoint_from_icm(
     platform: Platform, icm: np.ndarray, state: WheelState, mode: Mode = Mode.OTHER, **info: Any
 ) -> Setpoint:
@@ -63,27 +63,16 @@ def icm_from_state(platform: Platform, state: WheelState) -> np.ndarray:
 
     Moving: the ICM of the least-squares twist of the measured wheel motion. At rest: rho = 0,
     and (phi, theta) is the direction of motion the steering angles allow: the unit scaled twist
-    that best satisfies every wheel's no-side-slip constraint (smallest right singular vector),
-    signed so the wheels roll forward. Seeds filter states so that a controller starting from
-    steered wheels does not first steer them back to 0.
+    that best satisfies every wheel's no-side-slip constraint
+    (:func:`~icmplan.kinematics.wheel_direction`, signed so the wheels roll forward). Seeds
+    filter states so that a controller starting from steered wheels does not first steer them
+    back to 0.
     """
     twist, _ = estimate_twist(platform, state.steer, state.speed)
     icm = np.asarray(twist_to_icm(twist, platform.d_max), dtype=float)
     if icm[0] > ICM_SPEED_EPS:
         return icm
-    s = np.asarray(state.steer, dtype=float)
-    xy = platform.axes
-    d = platform.offsets
-    cs, sn = np.cos(s), np.sin(s)
-    cx = xy[:, 0] + d * sn
-    cy = xy[:, 1] - d * cs
-    # Lateral (axle) and rolling rows in the scaled twist t* = (vx, vy, omega·d_max).
-    lateral = np.stack([-sn, cs, (cx * cs + cy * sn) / platform.d_max], axis=-1)
-    rolling = np.stack([cs, sn, (cx * sn - cy * cs) / platform.d_max], axis=-1)
-    _, _, vt = np.linalg.svd(lateral)
-    u = vt[-1]
-    if np.sum(rolling @ u) < 0.0:
-        u = -u
+    u, _ = wheel_direction(platform, state.steer)
     direction = np.asarray(twist_to_icm(u, 1.0), dtype=float)
     return np.array([0.0, direction[1], direction[2]])
 
@@ -97,11 +86,9 @@ class FilterSettings:
     tau : float
         Time constant of the first-order low-pass, s (default 1.0). Discretised exactly for a
         command held over each period: ``y += (1 − exp(−dt/tau))·(u − y)``. The paper does not
-        state its filter constant. At 50 Hz on the Care-O-bot 3, 1.0 s reproduces its Fig. 10
-        headline on a Fig. 10-style command (from rest, rotation and translation switched on and
-        off alternately): the spherical filter's peak steering rate is 25× below the
-        Cartesian-filtered one and 39× below the raw command's (paper: 10× and 40×). The ratio
-        to raw grows in proportion to tau (0.5 s gives 20×).
+        state its filter constant; 1.0 s is the value that reproduces its Fig. 10 headline
+        (peak steering rate of the spherical filter far below the raw command's) on the
+        Care-O-bot 3 at 50 Hz. The measured ratios are in ``notes/baselines.md``.
     hold_speed : float
         spherical only: at or below this command speed, m/s, the command's angles are held
         rather than followed (theta below it in rho, phi below it in translation). Default

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.kinematics import steering_directions, twist_to_icm
+from icmplan.kinematics import SINGULAR_SPEED, steering_directions, twist_to_icm, wrap_angle
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
 
@@ -43,10 +43,6 @@ class CobSettings:
     virt_mass: float = 0.1
     w_measured: float = 0.6
     w_last_target: float = 0.4
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 class CobController:
@@ -79,16 +75,16 @@ class CobController:
         p, c, lim = self.platform, self.config, self.platform.limits
         icm = twist_to_icm(np.asarray(command, dtype=float), p.d_max)
         s0, axis_speed = steering_directions(p, icm)
-        moving = axis_speed > 1e-9
+        moving = axis_speed > SINGULAR_SPEED
         # Branch choice of UndercarriageCtrlGeom: weighted distance to measured and last target.
         cands = np.stack([s0, s0 + np.pi])
-        cost = c.w_measured * np.abs(_wrap(cands - self._steer)) + c.w_last_target * np.abs(
-            _wrap(cands - self._last_target)
+        cost = c.w_measured * np.abs(wrap_angle(cands - self._steer)) + c.w_last_target * np.abs(
+            wrap_angle(cands - self._last_target)
         )
         pick = np.argmin(cost, axis=0)
         target_wrapped = cands[pick, np.arange(p.n_wheels)]
         target = np.where(
-            moving, self._steer + _wrap(target_wrapped - self._steer), self._last_target
+            moving, self._steer + wrap_angle(target_wrapped - self._steer), self._last_target
         )
         sign = np.where(pick == 0, 1.0, -1.0)
         # Each wheel on its own: impedance law, then clip rate and acceleration.

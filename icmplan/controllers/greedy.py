@@ -19,17 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.kinematics import axis_velocities, twist_to_icm, wheel_setpoints
+from icmplan.kinematics import axis_velocities, twist_to_icm, wheel_setpoints, wrap_angle
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = ["GreedySetpointGenerator", "GreedySettings"]
 
 _EPS = 1e-6
-
-
-def _wrap(a: np.ndarray | float) -> Any:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)
@@ -81,7 +77,7 @@ class GreedySetpointGenerator:
         """Largest s with heading(p0 + s(p1 − p0)) within ``max_dev`` of heading(p0)."""
         th0 = np.arctan2(p0[1], p0[0])
         th1 = np.arctan2(p1[1], p1[0])
-        diff = float(_wrap(th1 - th0))
+        diff = float(wrap_angle(th1 - th0))
         if abs(diff) <= max_dev:
             return 1.0
         target = th0 + np.copysign(max_dev, diff)
@@ -123,7 +119,7 @@ class GreedySetpointGenerator:
 
         # All modules would turn by more than 90°: stop first, then turn in place.
         rot = np.abs(
-            _wrap(
+            wrap_angle(
                 d_steer
                 - self._steer
                 + np.where(d_speed < 0, np.pi, 0.0)
@@ -148,7 +144,7 @@ class GreedySetpointGenerator:
                 if abs(d_speed[m]) < _EPS:
                     override[m] = float(self._steer[m])
                     continue
-                need = float(_wrap(d_steer[m] - self._steer[m]))
+                need = float(wrap_angle(d_steer[m] - self._steer[m]))
                 if abs(need) > np.pi / 2:
                     need -= np.copysign(np.pi, need)
                 if abs(need) <= max_step:
@@ -179,7 +175,7 @@ class GreedySetpointGenerator:
         for m, o in enumerate(override):
             if o is None:
                 continue
-            if abs(_wrap(o - steer[m])) > np.pi / 2:
+            if abs(wrap_angle(o - steer[m])) > np.pi / 2:
                 speed[m] = -speed[m]
             steer[m] = o
         self._twist, self._steer, self._speed = twist, steer, speed

@@ -34,13 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.controllers.baselines import (
-    command_icm,
-    icm_from_state,
-    setpoint_from_icm,
-    wrap_angle,
-)
+from icmplan.controllers.baselines import command_icm, icm_from_state, setpoint_from_icm
 from icmplan.errors import InputError
+from icmplan.kinematics import canonical_icm, wrap_angle
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
 
@@ -125,8 +121,9 @@ class PIDSettings:
     Attributes
     ----------
     rho : PIDGains
-        Default ``kp = 8/s, ki = 16/s²`` (2 % settling in about 1.5 s, like the low-pass
-        baselines' tau = 0.5 s), ``rate_limit = 1.5 m/s²`` (below Care-O-bot 3's drive
+        Default ``kp = 8/s, ki = 16/s²`` (2 % settling in about 1.5 s; a first-order low-pass
+        settles in 3.9·tau, 3.9 s at the baselines' default tau = 1.0 s), ``rate_limit =
+        1.5 m/s²`` (below Care-O-bot 3's drive
         acceleration 1.92 m/s², which bounds a wheel's speed change for rho up to ~1 m/s).
     phi, theta : PIDGains
         Default ``kp = 8/s, ki = 16/s²``, ``rate_limit = 3 rad/s`` (a pure translation turns
@@ -220,10 +217,8 @@ class PIDController:
         v = np.asarray(icm, dtype=float).reshape(3)
         if not np.all(np.isfinite(v)):
             return  # never adopt a non-finite state; keep the PID's own
-        rho, phi, theta = float(v[0]), float(v[1]), float(v[2])
-        flipped = rho < 0.0
-        if flipped:
-            rho, phi, theta = -rho, phi + math.pi, -theta
+        flipped = bool(v[0] < 0.0)
+        rho, phi, theta = (float(x) for x in canonical_icm(v))
         theta = min(max(theta, -math.pi / 2), math.pi / 2)
         prev = self._u_before_step if self._last_call == "step" else self._u
         new = np.array([rho, prev[1] + wrap_angle(phi - prev[1]), theta])

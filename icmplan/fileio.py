@@ -1,0 +1,100 @@
+"""Atomic file writing: the one way icmplan writes a file (run files, summaries, tables, figures).
+
+:func:`atomic_write` writes into a temporary file in the target's own folder, flushes and
+fsyncs it, and renames it onto the target with :func:`os.replace`, so a reader (or a crash)
+sees either the old file or the complete new one, never a part. The temporary file is made
+with :func:`tempfile.mkstemp`, which creates it readable by its owner only (0600); it is given
+the permissions a plain ``open(path, "w")`` would give a new file (``0o666 & ~umask``) before
+the rename, so the result is as readable as any other file the user writes.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO
+
+from icmplan.errors import InputError
+
+__all__ = ["atomic_write", "atomic_write_text"]
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the system allows (Linux /proc)."""
+    try:
+        with open("/proc/self/status", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    # Elsewhere the only way to read it is to set it; set it back at once.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _unlink_quietly(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def atomic_write(
+    path: str | Path, write: Callable[[IO[bytes]], None], what: str = "output"
+) -> Path:
+    """Write a file atomically: ``write(f)`` fills a temporary file that is renamed onto ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to create or replace. Its folder must exist.
+    write : callable
+        Called once with the temporary file, opened for writing bytes.
+    what : str
+        What is written, for the error message (``"<path>: cannot write <what> (...)"``).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be created or written (naming ``path``); an existing ``path`` is then
+        left as it was and no temporary file is left behind. Any other exception from ``write``
+        propagates, with the same clean-up.
+    """
+    p = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except OSError as exc:
+        _unlink_quietly(tmp)
+        raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
+    except BaseException:
+        _unlink_quietly(tmp)
+        raise
+    return p
+
+
+def atomic_write_text(path: str | Path, text: str, what: str = "output") -> Path:
+    """:func:`atomic_write` of ``text`` encoded as UTF-8."""
+    data = text.encode("utf-8")
+
+    def write(f: IO[bytes]) -> None:
+        f.write(data)
+
+    return atomic_write(path, write, what)
