@@ -191,6 +191,8 @@ def wrap_angle(a: Any) -> Any:
     maps to +pi. Returns a float for a scalar, an ndarray otherwise (numpy only).
     """
     w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    # An angle a rounding error above pi lands on −pi (mod rounds up to 2·pi): keep it half-open.
+    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
     return float(w) if np.ndim(w) == 0 else w
 
 
