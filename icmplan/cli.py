@@ -16,10 +16,6 @@ from icmplan.errors import InputError
 
 __all__ = ["main"]
 
-#: SPEC §6 names first, then the further baselines (Care-O-bot 3's own, the FRC greedy generator).
-CONTROLLERS = ("mpc", "pid", "cartesian", "spherical", "raw", "cob", "greedy")
-
-
 class Progress:
     """A one-line progress bar on stderr, drawn only after ``delay`` s and only on a terminal."""
 
@@ -75,6 +71,9 @@ def _add_mpc_solver(p: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from icmplan.controllers import CONTROLLER_NAMES
+    from icmplan.controllers.mpc import SOLVERS
+
     parser = argparse.ArgumentParser(
         prog="icmplan",
         description="Wheel coordination on the spherical ICM: simulate, plan, compare, benchmark.",
@@ -83,7 +82,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim", help="closed-loop simulation of one controller on a scenario")
     sim.add_argument("scenario", help="problems/*.toml or a CSV file with header t,vx,vy,omega")
-    sim.add_argument("--controller", choices=CONTROLLERS, default="mpc")
+    sim.add_argument("--controller", choices=CONTROLLER_NAMES, default="mpc")
     _add_platform(sim)
     sim.add_argument(
         "--smooth",
@@ -141,7 +140,7 @@ def _parser() -> argparse.ArgumentParser:
         "--solver",
         nargs="+",
         default=["ipopt"],
-        choices=("ipopt", "fatrop", "sqpmethod", "rti"),
+        choices=SOLVERS,
         help="NLP solvers (default: ipopt; rti = one SQP step per period, the fastest)",
     )
     bench.add_argument("--jit", action="store_true", help="compile the NLP functions (needs gcc)")

@@ -20,6 +20,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from icmplan.checks import VIOLATION_RTOL, over_limit
 from icmplan.errors import InputError
 from icmplan.fileio import atomic_write
 
@@ -56,8 +57,6 @@ ARRAY_KEYS = (
 #: and the wheel modules' actual steering angles and speeds (what the plant did).
 EXTRA_KEYS = ("cmd_raw", "steer_init", "steer_actual", "speed_actual")
 
-#: A setpoint violates its limit when it exceeds it by more than this, relative (SPEC §7).
-VIOLATION_RTOL = 1e-6
 #: Below this |wheel speed|, m/s, a sign change of the speed setpoint is not a flip (SPEC §7).
 FLIP_SPEED = 1e-3
 
@@ -379,7 +378,7 @@ def summarize(run: Run) -> dict[str, Any]:
         out[f"peak_{key}_ratio"] = peak / lim[lim_key]
     for key, arr_key, lim_key in _LIMITED:
         a = np.abs(np.asarray(getattr(run, arr_key)))
-        count = int(np.count_nonzero(np.any(a > lim[lim_key] * (1.0 + VIOLATION_RTOL), axis=1)))
+        count = int(np.count_nonzero(over_limit(a, lim[lim_key], VIOLATION_RTOL)))
         out[f"violations_{key}"] = count
         total += count
     out["violations"] = total
