@@ -534,6 +534,7 @@ def test_jerk_limited_step_treats_a_nan_target_as_stop() -> None:
 
 
 # --------------------------------------------------------------------------- the benchmark
+@pytest.mark.integration
 def test_bench_smoothing_quick_runs() -> None:
     script = Path(__file__).resolve().parents[1] / "scripts" / "bench_smoothing.py"
     env = {**os.environ, "MPLBACKEND": "Agg"}
