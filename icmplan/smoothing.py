@@ -12,9 +12,8 @@ control period ``dt = platform.dt``. Every wheel contributes two degrees of free
 By default all ``2·W`` DoFs are one Ruckig instance (``per_dof_control_interface``) with time
 synchronisation: steering and drive of every wheel reach their targets at the same instant, so
 when one wheel's steering is held back by its limits, the other DoFs are slowed with it and the
-wheels stay closer to one ICM. In closed loop on the bundled scenarios smoothing then adds
-0.1–0.4 mm/s to the slip RMS (PID, spherical filter, MPC), against 0.7–1.0 mm/s with every
-DoF smoothed on its own (``scripts/bench_smoothing.py`` prints the numbers).
+wheels stay closer to one ICM than with every DoF smoothed on its own
+(``scripts/bench_smoothing.py`` measures the slip each choice adds; ``notes/smoothing.md``).
 
 The online loop
 ---------------
@@ -38,8 +37,7 @@ setpoint is taken (counted as ``replans``). Under time synchronisation a DoF tha
 for a slower one (a drive limited by its jerk, say) would otherwise back up to take a run-up
 to the target's rate, and a stale target state can often only be met by a detour
 (overshooting and coming back to meet it at its velocity) although the real target has moved
-on. (A third plan, towards the raw stream extrapolated a few periods ahead, was measured too
-and added nothing once the rates are estimated consistently.)
+on.
 
 Rate estimates
 --------------
@@ -75,10 +73,8 @@ The measured ``state`` is used by ``reset`` only: the wheel modules execute a fe
 exactly, so the smoother's own output is the state Ruckig needs.
 
 In closed loop a controller that plans from the measured state without knowing the jerk limits
-sees wheels that lag its plan by about one jerk ramp. The MPC (rates and accelerations bounded,
-jerk not) then keeps its slip below 1 mm/s RMS on the bundled scenarios but turns its wheels
-more slowly (tracking RMS up by about 0.1 m/s); a jerk bound in its problem would let its
-setpoints pass unchanged.
+sees wheels that lag its plan by about one jerk ramp (the MPC bounds rates and accelerations,
+not jerk); a jerk bound in its problem would let its setpoints pass unchanged.
 """
 
 from __future__ import annotations
