@@ -16,6 +16,7 @@ from icmplan.errors import InputError
 
 __all__ = ["main"]
 
+
 class Progress:
     """A one-line progress bar on stderr, drawn only after ``delay`` s and only on a terminal."""
 

@@ -221,24 +221,14 @@ def canonical_icm(icm: Any) -> np.ndarray:
     """The same twist's ICM with ``rho ≥ 0``, ``phi`` in (−pi, pi], ``theta`` in [−pi/2, pi/2].
 
     A controller may carry a signed rho or an unwrapped phi to stay continuous; this is the one
-    form of paper eqs. 7–9 (what :func:`twist_to_icm` returns), for comparing and showing ICMs.
-    Where rho < 0 the ICM is flipped (:func:`flip_icm`); phi is wrapped everywhere.
-
-    Parameters
-    ----------
-    icm : array_like, shape (..., 3)
-
-    Returns
-    -------
-    ndarray, shape (..., 3)
+    form of paper eqs. 7–9 (what :func:`twist_to_icm` returns), for comparing and showing ICMs:
+    :func:`flip_icm` where rho < 0, phi wrapped everywhere. Shapes as :func:`flip_icm`'s.
     """
-    a = np.array(icm, dtype=float, copy=True)
+    a = np.asarray(icm, dtype=float)
     neg = a[..., 0] < 0
-    a[..., 0] = np.abs(a[..., 0])
-    a[..., 1] = np.where(neg, a[..., 1] + np.pi, a[..., 1])
-    a[..., 2] = np.where(neg, -a[..., 2], a[..., 2])
-    a[..., 1] = wrap_angle(a[..., 1])
-    return a
+    out = np.where(neg[..., None], flip_icm(a), a)
+    out[..., 1] = np.where(neg, out[..., 1], wrap_angle(out[..., 1]))  # flip_icm wrapped it
+    return out
 
 
 def clamp_command(platform: Platform, twist: Any) -> tuple[np.ndarray, np.ndarray]:
