@@ -18,7 +18,7 @@ from typing import IO
 
 from icmplan.errors import InputError
 
-__all__ = ["atomic_write", "atomic_write_text"]
+__all__ = ["atomic_write", "atomic_write_text", "probe_folder"]
 
 
 def _umask() -> int:
@@ -41,6 +41,21 @@ def _unlink_quietly(path: str) -> None:
         os.unlink(path)
     except OSError:
         pass
+
+
+def probe_folder(folder: str | Path, path: str | Path, what: str = "output") -> None:
+    """Raise InputError unless a file can be created in ``folder``; leave nothing behind.
+
+    A probe file is created and removed, which also catches read-only file systems and
+    permissions that :func:`os.access` does not see. ``path`` is what the message names
+    (``"<path>: cannot write <what> (...)"``): the file or folder the user asked for.
+    """
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".icmplan.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write {what} ({exc.strerror})") from None
+    os.close(fd)
+    _unlink_quietly(probe)
 
 
 def atomic_write(

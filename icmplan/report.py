@@ -12,7 +12,6 @@ that raises is reported as failed and does not take the others' results with it;
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,7 @@ from typing import Any, Literal
 from icmplan import plots, sim
 from icmplan.controllers import make_controller
 from icmplan.errors import InputError
-from icmplan.fileio import atomic_write_text
+from icmplan.fileio import atomic_write_text, probe_folder
 from icmplan.platform import Platform, load_platform
 from icmplan.runfile import Run, format_summary, summarize, write_summary_json
 from icmplan.scenario import Scenario, load_scenario
@@ -124,12 +123,7 @@ def _check_out_dir(out_dir: Path, names: Sequence[str]) -> None:
         base = base.parent
     if not base.is_dir():
         raise InputError(f"{out_dir}: cannot write results: '{base}' is not a directory")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".icmplan-compare.", suffix=".probe", dir=base)
-    except OSError as exc:
-        raise InputError(f"{out_dir}: cannot write results ({exc.strerror})") from None
-    os.close(fd)
-    os.unlink(probe)
+    probe_folder(base, out_dir, "results")
     if out_dir.is_dir():
         for name in names:
             target = out_dir / name

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 
 from icmplan.checks import VIOLATION_RTOL, over_limit
 from icmplan.errors import InputError
-from icmplan.fileio import atomic_write
+from icmplan.fileio import atomic_write, probe_folder
 
 __all__ = [
     "ARRAY_KEYS",
@@ -259,12 +258,7 @@ def check_writable(path: str | Path) -> Path:
         raise InputError(f"{p}: cannot write output: directory '{parent}' does not exist")
     if p.exists() and not os.access(p, os.W_OK):
         raise InputError(f"{p}: cannot write output: permission denied")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=parent)
-    except OSError as exc:
-        raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
-    os.close(fd)
-    os.unlink(probe)
+    probe_folder(parent, p)
     return p
 
 

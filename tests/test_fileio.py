@@ -10,7 +10,7 @@ from typing import IO
 import pytest
 
 from icmplan.errors import InputError
-from icmplan.fileio import atomic_write, atomic_write_text
+from icmplan.fileio import atomic_write, atomic_write_text, probe_folder
 
 
 def _mode(path: Path) -> int:
@@ -65,3 +65,10 @@ def test_replaces_an_existing_file_whole(tmp_path: Path) -> None:
     target.write_text("a much longer old text")
     assert atomic_write_text(target, "new") == target
     assert target.read_text() == "new"
+
+
+def test_probe_folder_writes_nothing_and_names_the_path(tmp_path: Path) -> None:
+    probe_folder(tmp_path, tmp_path / "out.npz")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError, match=r"^wanted\.npz: cannot write results \("):
+        probe_folder(tmp_path / "missing", "wanted.npz", "results")
