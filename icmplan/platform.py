@@ -53,6 +53,17 @@ class Wheel:
         point = axis + d·(sin s, −cos s) at steering angle s). 0 for a centred wheel.
     coupling : float
         Steer–drive gear coupling kappa, wheel rad per steering rad (Care-O-bot 3: 0.5).
+    steer_joint, drive_joint : str
+        The robot's joint names (URDF, joint states in a bag); "" = ``<name>_steer_joint`` and
+        ``<name>_drive_joint`` (see :attr:`Platform.joint_names`).
+    steer_zero : float
+        Steering angle s (rolling direction, SPEC §2) at steering-joint position 0, rad: the
+        joint position is ``s − steer_zero``. Nonzero when the description turns the steering
+        joint's frame or its drive axis (a wheel axis ``0 -1 0`` rolls along −x: pi). The
+        kinematics use s only; this maps s to the robot's own joint positions.
+    steer_neutral : float
+        The robot's steering-joint position at rest (after homing), rad (Care-O-bot 4's back
+        wheel: −pi). Runs start there when the scenario gives no initial angles.
     """
 
     name: str
@@ -61,6 +72,10 @@ class Wheel:
     radius: float
     offset: float = 0.0
     coupling: float = 0.0
+    steer_joint: str = ""
+    drive_joint: str = ""
+    steer_zero: float = 0.0
+    steer_neutral: float = 0.0
 
     def __post_init__(self) -> None:
         where = f"wheel '{self.name}'"
@@ -69,6 +84,13 @@ class Wheel:
         object.__setattr__(self, "radius", _positive(where, "radius", self.radius))
         object.__setattr__(self, "offset", _finite(where, "offset", self.offset))
         object.__setattr__(self, "coupling", _finite(where, "coupling", self.coupling))
+        object.__setattr__(self, "steer_zero", _finite(where, "steer_zero", self.steer_zero))
+        object.__setattr__(
+            self, "steer_neutral", _finite(where, "steer_neutral", self.steer_neutral)
+        )
+        for key in ("steer_joint", "drive_joint"):
+            if not isinstance(getattr(self, key), str):
+                raise InputError(f"{where}: '{key}' must be a string")
 
     @property
     def comp_factor(self) -> float:
@@ -137,7 +159,8 @@ _LIMIT_KEYS = {
     "max_rotation",
 }
 _LIMIT_REQUIRED = ("steer_rate", "steer_accel", "drive_speed", "drive_accel")
-_WHEEL_KEYS = {"name", "x", "y", "offset", "radius", "coupling"}
+_WHEEL_OPTIONAL = ("steer_joint", "drive_joint", "steer_zero", "steer_neutral")
+_WHEEL_KEYS = {"name", "x", "y", "offset", "radius", "coupling", *_WHEEL_OPTIONAL}
 _WHEEL_REQUIRED = ("name", "x", "y", "radius")
 
 
@@ -221,6 +244,24 @@ class Platform:
         """Drive compensation ``d/R − kappa`` per wheel, shape (W,)."""
         return np.array([w.comp_factor for w in self.wheels])
 
+    @property
+    def joint_names(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """``(steering joints, drive joints)``, one name per wheel each (defaults from names)."""
+        steer = tuple(w.steer_joint or f"{w.name}_steer_joint" for w in self.wheels)
+        drive = tuple(w.drive_joint or f"{w.name}_drive_joint" for w in self.wheels)
+        return steer, drive
+
+    @property
+    def steer_zeros(self) -> np.ndarray:
+        """Steering angle at joint position 0 per wheel, shape (W,), rad (``Wheel.steer_zero``)."""
+        return np.array([w.steer_zero for w in self.wheels])
+
+    @property
+    def rest_steer(self) -> tuple[float, ...] | None:
+        """Steering angles s at rest (``steer_neutral + steer_zero``), rad; None if all are 0."""
+        s = tuple(w.steer_neutral + w.steer_zero for w in self.wheels)
+        return s if any(a != 0.0 for a in s) else None
+
     def with_limits(self, limits: Limits) -> Platform:
         return replace(self, limits=limits)
 
@@ -264,6 +305,75 @@ class Platform:
             max_rotation=1.8,
         )
         return cls("care-o-bot-3", wheels, limits, d_max=0.0, control_rate=50.0)
+
+    @classmethod
+    def care_o_bot_4(cls) -> Platform:
+        """The Care-O-bot 4 base: three steered wheels, front-left, back, front-right.
+
+        Sources (ipa320/cob_robots, 4am-robotics/cob_common and cob_control on GitHub):
+
+        - Steering axes (0.12422, ±0.21515) and (−0.24844, 0) m: cob_common
+          cob_description/urdf/cob4_base/base.urdf.xacro, caster_offset_x = 0.24844 (front
+          wheels at x/2, the back wheel at −x), caster_offset_y = 0.21515; the same in
+          cob_robots@c2537f75 cob_hardware_config/cob4-2/config/base/Platform.ini Wheel{1..3}
+          X/YPos = 124.22/±215.15, −248.44/0 mm.
+        - R = 0.0782 m: base.urdf.xacro caster_offset_z = 0.0782, the steering joints' height
+          above base_footprint, which cob_control cob_omni_drive_controller/src/param_parser.cpp
+          (parseWheelGeom) takes as the wheel radius when the controller config sets none
+          (cob_robots cob_hardware_config/robots/cob4/config/cob4_base_controller.yaml does not).
+        - d = 0, kappa = 0: cob_common cob_description/urdf/drive_wheel/drive_wheel.urdf.xacro
+          caster_wheel_offset_y = 0.0 (param_parser reads the offset from the drive joint's
+          origin); no steer_drive_coupling in the controller config (parser default 0.0);
+          Platform.ini DistSteerAxisToDriveWheelCenter = 0, Wheel{1..3}SteerDriveCoupling = 0.
+        - Steering 12 rad/s, 17 rad/s²: cob_robots@2a882ed4
+          cob_hardware_config/cob4-2/config/base_controller.yaml twist_controller defaults
+          steer_ctrl d_phi_max = 12.0, dd_phi_max = 17.0 (later configs, e.g.
+          robots/cob4/config/cob4_base_controller.yaml, use 10 and 40).
+        - Back wheel neutral −180°: the same file, wheels[1] steer_neutral_position = −180.0
+          (the angle after homing: cob_omni_drive_controller UndercarriageCtrlGeom.h starts the
+          wheel state there); joint names fl/b/fr_caster_rotation_joint and
+          *_caster_r_wheel_joint from robots/cob4/config/cob4_base_controller.yaml.
+        - Drive 19.95 rad/s at the wheel (1.5601 m/s at R): drive_wheel.urdf.xacro via
+          cob4_base/base.urdf.xacro drive_vel = 19.95, the drive joints' <limit velocity>, which
+          param_parser.cpp uses as max_drive_rate.
+        - Drive acceleration 1000 °/s² at the wheel (17.453 rad/s², 1.3648 m/s²):
+          robots/cob4/config/cob4_base_driver.yaml defaults dcf_overlay "6083" profile
+          acceleration = 1000000 in the drives' 0.001° units (its vel_from_device converts
+          them with deg2rad(1000·Δpos/Δt)).
+        - Control cycle 50 Hz: cob4_base_driver.yaml sync interval_ms = 20.
+        - Command limits 1.0 m/s, 1.2 rad/s: robots/cob4/config/velocity_smoother.yaml
+          speed_lim_vy = 1.0 (speed_lim_vx = 1.2; ours bounds |(vx, vy)|, so the smaller),
+          speed_lim_w = 1.2.
+
+        The jerk bounds are not in the public configuration: 170 rad/s³ and 14 m/s³ are ours
+        (about ten times the acceleration bound per second, as for the Care-O-bot 3 preset).
+        """
+        wheels = (
+            Wheel(
+                "fl", 0.12422, 0.21515, radius=0.0782,
+                steer_joint="fl_caster_rotation_joint", drive_joint="fl_caster_r_wheel_joint",
+            ),
+            Wheel(
+                "b", -0.24844, 0.0, radius=0.0782,
+                steer_joint="b_caster_rotation_joint", drive_joint="b_caster_r_wheel_joint",
+                steer_neutral=-math.pi,
+            ),
+            Wheel(
+                "fr", 0.12422, -0.21515, radius=0.0782,
+                steer_joint="fr_caster_rotation_joint", drive_joint="fr_caster_r_wheel_joint",
+            ),
+        )  # fmt: skip
+        limits = Limits(
+            steer_rate=12.0,
+            steer_accel=17.0,
+            drive_speed=19.95 * 0.0782,
+            drive_accel=math.radians(1000.0) * 0.0782,
+            steer_jerk=170.0,
+            drive_jerk=14.0,
+            max_translation=1.0,
+            max_rotation=1.2,
+        )
+        return cls("care-o-bot-4", wheels, limits, d_max=0.0, control_rate=50.0)
 
     # ----------------------------------------------------------------- TOML
     @classmethod
@@ -320,6 +430,10 @@ class Platform:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise InputError(f"{path}: malformed TOML: {exc}") from None
+        if isinstance(data, dict) and "urdf" in data:  # geometry from a robot description
+            from icmplan.urdf import platform_from_toml_table
+
+            return platform_from_toml_table(data, path)
         return cls.from_dict(data, where=str(path))
 
     def to_dict(self) -> dict[str, Any]:
@@ -342,6 +456,11 @@ class Platform:
                     "offset": w.offset,
                     "radius": w.radius,
                     "coupling": w.coupling,
+                    **{
+                        k: getattr(w, k)
+                        for k in _WHEEL_OPTIONAL
+                        if getattr(w, k) != Wheel.__dataclass_fields__[k].default
+                    },
                 }
                 for w in self.wheels
             ],
@@ -361,6 +480,11 @@ class Platform:
         for w in d["wheels"]:
             lines += ["", "[[wheels]]", f"name = {_toml_str(w['name'])}"]
             lines += [f"{k} = {w[k]!r}" for k in ("x", "y", "offset", "radius", "coupling")]
+            lines += [
+                f"{k} = {_toml_str(w[k]) if isinstance(w[k], str) else repr(w[k])}"
+                for k in _WHEEL_OPTIONAL
+                if k in w
+            ]
         return "\n".join(lines) + "\n"
 
 
@@ -388,11 +512,12 @@ def _check_keys(
             raise InputError(f"{where}: missing key '{key}'")
 
 
-PRESETS = {"care-o-bot-3": Platform.care_o_bot_3}
+PRESETS = {"care-o-bot-3": Platform.care_o_bot_3, "care-o-bot-4": Platform.care_o_bot_4}
 
 
-def load_platform(spec: str | Path | Platform | None) -> Platform:
-    """A preset name (``"care-o-bot-3"``), a TOML path, or a Platform; None = Care-O-bot 3."""
+def load_platform(spec: str | Path | Platform | None, *, base_link: str | None = None) -> Platform:
+    """A preset name (``"care-o-bot-3"``), a TOML path, a robot description (``.urdf``,
+    ``.xacro``; ``base_link`` picks its base frame), or a Platform; None = Care-O-bot 3."""
     if spec is None:
         return Platform.care_o_bot_3()
     if isinstance(spec, Platform):
@@ -401,6 +526,10 @@ def load_platform(spec: str | Path | Platform | None) -> Platform:
     if key in PRESETS:
         return PRESETS[key]()
     path = Path(key)
+    if path.suffix.lower() in (".urdf", ".xacro"):
+        from icmplan.urdf import load_urdf_platform
+
+        return load_urdf_platform(path, base_link=base_link)
     if path.suffix.lower() != ".toml" and not path.exists():
         raise InputError(
             f"--platform: '{key}' is neither a preset ({', '.join(PRESETS)}) nor a TOML file"
