@@ -372,13 +372,15 @@ def build_platform(
         for key in w:
             if key not in _OVERRIDE_KEYS:
                 raise InputError(f"{here}: unknown key '{key}'")
-        key = w.get("steer_joint", w.get("name"))
-        if not isinstance(key, str):
+        match = w.get("steer_joint", w.get("name"))
+        if not isinstance(match, str):
             raise InputError(f"{here}: give the wheel's 'name' or 'steer_joint' (a string)")
-        if key not in by_key:
+        if match not in by_key:
             known = ", ".join(f"{n} ({m.steer_joint})" for n, m in zip(names, modules, strict=True))
-            raise InputError(f"{here}: no wheel '{key}' in the description (wheels: {known})")
-        per_wheel[by_key[key]] = {k2: v for k2, v in w.items() if k2 not in ("name", "steer_joint")}
+            raise InputError(f"{here}: no wheel '{match}' in the description (wheels: {known})")
+        per_wheel[by_key[match]] = {
+            k2: v for k2, v in w.items() if k2 not in ("name", "steer_joint")
+        }
     built = []
     for n, m, o in zip(names, modules, per_wheel, strict=True):
         radius = o.get("radius", m.radius)
@@ -420,13 +422,13 @@ def build_platform(
         lim["steer_rate"] = min(r for r in rates if r is not None)
     if "drive_speed" not in lim:
         speeds = []
-        for m, w in zip(modules, built, strict=True):
+        for m, wheel in zip(modules, built, strict=True):
             if m.drive_rate_limit is None:
                 raise InputError(
                     f"{where}: wheel joint '{m.drive_joint}' has no <limit velocity>; give "
                     "[limits] drive_speed in a platform TOML"
                 )
-            speeds.append(m.drive_rate_limit * w.radius)
+            speeds.append(m.drive_rate_limit * wheel.radius)
         lim["drive_speed"] = min(speeds)
     for rate, acc, jerk in (
         ("steer_rate", "steer_accel", "steer_jerk"),
