@@ -59,8 +59,66 @@ def _add_platform(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--platform",
         default="care-o-bot-3",
-        help="preset name (care-o-bot-3) or a platform TOML file (default: %(default)s)",
+        help="preset name (care-o-bot-3, care-o-bot-4), a platform TOML file or a robot "
+        "description (.urdf, .xacro) (default: %(default)s)",
     )
+    p.add_argument(
+        "--base-link",
+        default=None,
+        help="base frame of a .urdf/.xacro platform (default: base_footprint, base_link or root)",
+    )
+
+
+def _add_bag(p: argparse.ArgumentParser) -> None:
+    """ROS 2 bag scenarios (icmplan.bag); None = the defaults, and an error for other files."""
+    p.add_argument(
+        "--topic", default=None, help="twist topic of a bag scenario (default: /cmd_vel)"
+    )
+    p.add_argument(
+        "--cmd-timeout",
+        type=float,
+        default=None,
+        help="a bag's command drops to zero this long after its last message, s (default: 0.5)",
+    )
+
+
+def _stamp(text: str) -> float:
+    if text == "now":
+        return time.time()
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a time in seconds: {text!r}") from None
+
+
+def _add_stamp(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--stamp",
+        type=_stamp,
+        default=0.0,
+        help="start time of an .mcap output, s since the epoch, or 'now' (default: 0)",
+    )
+
+
+def _platform(args: argparse.Namespace) -> Any:
+    from icmplan.platform import load_platform
+
+    return load_platform(args.platform, base_link=args.base_link)
+
+
+def _scenario(args: argparse.Namespace) -> Any:
+    from icmplan.scenario import load_scenario
+
+    return load_scenario(args.scenario, topic=args.topic, cmd_timeout=args.cmd_timeout)
+
+
+def _at_rest(scenario: Any, platform: Any) -> Any:
+    """Start where the robot rests (``Wheel.steer_neutral``) unless the scenario says."""
+    import dataclasses
+
+    if scenario.initial_steer is None and platform.rest_steer is not None:
+        return dataclasses.replace(scenario, initial_steer=platform.rest_steer)
+    return scenario
 
 
 def _add_mpc_solver(p: argparse.ArgumentParser) -> None:
@@ -82,7 +140,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="closed-loop simulation of one controller on a scenario")
-    sim.add_argument("scenario", help="problems/*.toml or a CSV file with header t,vx,vy,omega")
+    sim.add_argument(
+        "scenario", help="problems/*.toml, a CSV file with header t,vx,vy,omega, or a ROS 2 bag"
+    )
     sim.add_argument("--controller", choices=CONTROLLERS, default="mpc")
     _add_platform(sim)
     sim.add_argument(
@@ -91,7 +151,11 @@ def _parser() -> argparse.ArgumentParser:
         default=True,
         help="Ruckig jerk-limited smoothing of the wheel setpoints (default: on)",
     )
-    sim.add_argument("--out", type=Path, help="run file to write (.npz)")
+    sim.add_argument(
+        "--out", type=Path, help="run file to write (.npz, or .mcap: a ROS 2 bag for Foxglove)"
+    )
+    _add_stamp(sim)
+    _add_bag(sim)
     sim.add_argument("--json", type=Path, help="summary to write (.json)")
     sim.add_argument(
         "--reference", type=Path, help="a plan (.npz from 'icmplan plan') for the MPC to follow"
@@ -102,7 +166,10 @@ def _parser() -> argparse.ArgumentParser:
     cmp_ = sub.add_parser(
         "compare", help="run several controllers on one scenario: runs, table, figures"
     )
-    cmp_.add_argument("scenario", help="problems/*.toml or a CSV file with header t,vx,vy,omega")
+    cmp_.add_argument(
+        "scenario", help="problems/*.toml, a CSV file with header t,vx,vy,omega, or a ROS 2 bag"
+    )
+    _add_bag(cmp_)
     cmp_.add_argument(
         "--controllers",
         default="raw,cartesian,spherical,pid,mpc",
@@ -124,7 +191,10 @@ def _parser() -> argparse.ArgumentParser:
     plan = sub.add_parser(
         "plan", help="offline plan: a whole command profile, or minimum time pose to pose"
     )
-    plan.add_argument("scenario", help="problems/*.toml ([commands] or [poses]) or a CSV file")
+    plan.add_argument(
+        "scenario", help="problems/*.toml ([commands] or [poses]), a CSV file or a ROS 2 bag"
+    )
+    _add_bag(plan)
     _add_platform(plan)
     plan.add_argument("--out", type=Path, help="plan run file to write (.npz)")
     plan.add_argument("--json", type=Path, help="summary to write (.json)")
@@ -151,17 +221,44 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=int, default=250, help="control steps per variant")
     _add_platform(bench)
     bench.set_defaults(func=_cmd_bench)
+
+    export = sub.add_parser("export", help="write a run file as a ROS 2 bag (.mcap) for Foxglove")
+    export.add_argument("run", type=Path, help="run file (.npz from sim or plan, or .mcap)")
+    export.add_argument("--out", type=Path, required=True, help="bag file to write (.mcap)")
+    _add_stamp(export)
+    export.add_argument(
+        "--platform",
+        default=None,
+        help="platform for joint names (default: the one in the run's meta)",
+    )
+    export.add_argument("--base-link", default=None, help="base frame of a .urdf/.xacro platform")
+    export.set_defaults(func=_cmd_export)
     return parser
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from icmplan.bag import require_ros, write_run_mcap
+    from icmplan.runfile import load_run
+
+    if args.out.suffix.lower() != ".mcap":
+        raise InputError(f"--out: {args.out}: export writes a ROS 2 bag, give an .mcap file")
+    if args.out.resolve() == args.run.resolve():
+        raise InputError(f"--out: {args.out} is the input run file")
+    require_ros("MCAP output")
+    run = load_run(args.run)
+    platform = _platform(args) if args.platform is not None else None
+    write_run_mcap(run, args.out, platform=platform, stamp=args.stamp)
+    print(f"written {args.out} ({run.n} steps, {run.n_wheels} wheels)")
+    return 0
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from icmplan.planner import plan
-    from icmplan.platform import load_platform
     from icmplan.runfile import check_writable, format_summary, write_summary_json
     from icmplan.scenario import load_scenario
 
-    platform = load_platform(args.platform)
-    scenario = load_scenario(args.scenario)
+    platform = _platform(args)
+    scenario = load_scenario(args.scenario, topic=args.topic, cmd_timeout=args.cmd_timeout)
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
@@ -208,10 +305,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from icmplan.bench import bench_mpc, format_bench
-    from icmplan.platform import load_platform
     from icmplan.scenario import load_scenario
 
-    platform = load_platform(args.platform)
+    platform = _platform(args)
     path = args.scenario
     if path is None:  # the bundled slalom: in the working directory, else beside the package
         path = Path("problems") / "slalom.toml"
@@ -237,12 +333,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from icmplan.platform import load_platform
     from icmplan.report import run_compare
-    from icmplan.scenario import load_scenario
 
-    platform = load_platform(args.platform)
-    scenario = load_scenario(args.scenario)
+    platform = _platform(args)
+    scenario = _at_rest(_scenario(args), platform)
     out = args.out if args.out is not None else Path("out") / scenario.name
     bars: list[Progress] = []
 
@@ -272,13 +366,16 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import numpy as np
 
     from icmplan.controllers import make_controller
-    from icmplan.platform import load_platform
     from icmplan.runfile import check_writable, format_summary, summarize, write_summary_json
-    from icmplan.scenario import load_scenario
     from icmplan.sim import simulate
 
-    platform = load_platform(args.platform)
-    scenario = load_scenario(args.scenario)
+    platform = _platform(args)
+    scenario = _at_rest(_scenario(args), platform)
+    mcap_out = args.out is not None and args.out.suffix.lower() == ".mcap"
+    if mcap_out:
+        from icmplan.bag import require_ros
+
+        require_ros("MCAP output")
     plan = None
     if args.reference is not None:
         from icmplan.runfile import load_run
@@ -324,7 +421,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     summary = summarize(run)
-    if args.out is not None:
+    if mcap_out:
+        from icmplan.bag import write_run_mcap
+
+        write_run_mcap(run, args.out, platform=platform, stamp=args.stamp)
+    elif args.out is not None:
         run.save(args.out)
     if args.json is not None:
         write_summary_json(summary, args.json)

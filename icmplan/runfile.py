@@ -293,7 +293,8 @@ def _unlink_quietly(path: str) -> None:
 
 
 def load_run(path: str | Path) -> Run:
-    """Read a run file written by :meth:`Run.save` (or any NPZ with the SPEC §7 keys).
+    """Read a run file written by :meth:`Run.save` (or any NPZ with the SPEC §7 keys), or a
+    ``.mcap`` run written by :func:`icmplan.bag.write_run_mcap`.
 
     Raises
     ------
@@ -301,6 +302,10 @@ def load_run(path: str | Path) -> Run:
         If the file cannot be read, is not an NPZ, lacks a key or has a key of the wrong shape.
     """
     p = Path(path)
+    if p.suffix.lower() == ".mcap":  # a run exported as a ROS 2 bag (icmplan.bag)
+        from icmplan.bag import load_run_mcap
+
+        return load_run_mcap(p)
     try:
         npz = np.load(p, allow_pickle=False)
     except FileNotFoundError:

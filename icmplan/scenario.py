@@ -176,9 +176,21 @@ class Scenario:
 
 
 # --------------------------------------------------------------------------- loading
-def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file or a CSV command file. Raises InputError naming file and key."""
+def load_scenario(
+    path: str | Path, *, topic: str | None = None, cmd_timeout: float | None = None
+) -> Scenario:
+    """Read a scenario TOML file, a CSV command file or a ROS 2 bag (rosbag2 folder, ``.mcap``;
+    ``topic`` and ``cmd_timeout`` apply to bags only, see :mod:`icmplan.bag`). Raises
+    InputError naming file and key."""
     path = Path(path)
+    from icmplan.bag import is_bag  # no rosbags import until a bag is read
+
+    if is_bag(path):
+        from icmplan.bag import load_bag_scenario
+
+        return load_bag_scenario(path, topic=topic, cmd_timeout=cmd_timeout)
+    if topic is not None or cmd_timeout is not None:
+        raise InputError(f"{path}: --topic and --cmd-timeout apply to ROS 2 bags only")
     if not path.is_file():
         raise InputError(f"{path}: no such scenario file")
     if path.suffix.lower() == ".csv":

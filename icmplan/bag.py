@@ -1,0 +1,671 @@
+"""ROS 2 bags in and out, without a ROS installation (``rosbags``; extra ``icmplan[ros]``).
+
+In: :func:`load_bag_scenario` reads ``geometry_msgs/msg/Twist`` or ``TwistStamped`` commands from
+a rosbag2 folder (sqlite3 or MCAP storage) or a single ``.mcap`` file into a
+:class:`~icmplan.scenario.Scenario`. Each message's time is its header stamp for
+``TwistStamped`` (the receive time where the stamp is zero, i.e. unset) and the bag's receive
+time for ``Twist``; time 0 is the first message. The command is the latest message's twist
+(``linear.x``, ``linear.y``, ``angular.z``) held until the next one, and zero from
+``cmd_timeout`` s after a message when no newer one came (the base controller's watchdog); the
+scenario ends ``cmd_timeout`` s after the last message.
+
+Out: :func:`write_run_mcap` writes a run as a ROS 2 bag in one MCAP file (cdr-serialised
+standard messages, opened by Foxglove and ``ros2 bag play``); :func:`load_run_mcap` reads it
+back to the same arrays, bit for bit, from its ``/icmplan/run`` rows. Topics (stamps: the run's
+``t`` plus a start time):
+
+==========================  ===================================  ==============================
+topic                       type                                 content
+==========================  ===================================  ==============================
+/icmplan/meta               std_msgs/msg/String                  JSON: the run's meta, row
+                                                                 layout, steer_init (once,
+                                                                 transient-local)
+/cmd_vel                    geometry_msgs/msg/TwistStamped       ``cmd`` (base_link)
+/icmplan/wheel_setpoints    sensor_msgs/msg/JointState           steering joints: position
+                                                                 ``steer − steer_zero`` and
+                                                                 ``steer_rate``; drive joints:
+                                                                 velocity = drive command
+                                                                 ``v/R + (d/R − kappa)·ṡ``,
+                                                                 position its integral
+/joint_states               sensor_msgs/msg/JointState           the same for the executed
+                                                                 ``steer_actual``,
+                                                                 ``speed_actual`` (if present)
+/odom                       nav_msgs/msg/Odometry                ``pose`` and ``twist``, odom ->
+                                                                 base_link
+/tf                         tf2_msgs/msg/TFMessage               odom -> base_link
+/icmplan/markers            visualization_msgs/msg/MarkerArray   planar ICM (sphere, within
+                                                                 :data:`ICM_RANGE`) and each
+                                                                 wheel's axle line (to the ICM)
+/icmplan/slip               std_msgs/msg/Float64                 ``slip``, m/s
+/icmplan/mode               std_msgs/msg/Int32                   ``mode``
+/icmplan/run                std_msgs/msg/Float64MultiArray       every per-step array's row,
+                                                                 exact (layout in the meta)
+==========================  ===================================  ==============================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from icmplan.errors import InputError
+
+if TYPE_CHECKING:
+    from icmplan.platform import Platform
+    from icmplan.runfile import Run
+    from icmplan.scenario import Scenario
+
+__all__ = [
+    "ICM_RANGE",
+    "TWIST_TYPES",
+    "is_bag",
+    "load_bag_scenario",
+    "load_run_mcap",
+    "read_twists",
+    "require_ros",
+    "write_run_mcap",
+]
+
+TWIST_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
+#: The ICM marker is drawn while the planar ICM is within this distance of the robot, m.
+ICM_RANGE = 5.0
+#: Default watchdog of :func:`load_bag_scenario`, s (Care-O-bot's base controller: 0.5 s).
+CMD_TIMEOUT = 0.5
+_EXTRA = "pip install 'icmplan[ros]'"
+_FORMAT = "icmplan-run-mcap/1"
+_META_TOPIC = "/icmplan/meta"
+_RUN_TOPIC = "/icmplan/run"
+#: Run arrays that are not one row per step.
+_NOT_ROWS = ("steer_init",)
+
+
+def require_ros(what: str = "ROS 2 bags") -> None:
+    """Raise InputError naming the extra unless ``rosbags`` can be imported."""
+    try:
+        import rosbags.highlevel  # noqa: F401
+    except ImportError:
+        raise InputError(f"{what} need the rosbags package: {_EXTRA}") from None
+
+
+def _typestore() -> Any:
+    require_ros()
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def is_bag(path: str | Path) -> bool:
+    """True for a rosbag2 folder (``metadata.yaml``, ``*.mcap`` or ``*.db3`` in it) or a
+    ``.mcap`` / ``.db3`` file. Looks at names only; nothing is opened."""
+    p = Path(path)
+    if p.is_dir():
+        return (p / "metadata.yaml").is_file() or any(p.glob("*.mcap")) or any(p.glob("*.db3"))
+    return p.suffix.lower() in (".mcap", ".db3")
+
+
+def _bag_path(p: Path) -> Path:
+    if not p.exists():
+        raise InputError(f"{p}: no such bag")
+    if p.is_file() and p.suffix.lower() == ".db3":
+        if not (p.parent / "metadata.yaml").is_file():
+            raise InputError(f"{p}: a .db3 file is read with its bag folder's metadata.yaml")
+        return p.parent
+    return p
+
+
+@contextmanager
+def _reader(path: Path) -> Iterator[Any]:
+    """An open rosbags AnyReader; every failure to read becomes one InputError line."""
+    _typestore()
+    from rosbags.highlevel import AnyReader
+
+    bag = _bag_path(path)
+    try:
+        reader = AnyReader([bag], default_typestore=_typestore())
+        reader.open()
+    except Exception as exc:  # rosbags, sqlite3, yaml and struct errors: a bad or corrupt bag
+        raise InputError(f"{path}: not a readable ROS 2 bag ({_one_line(exc)})") from None
+    try:
+        yield reader
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{path}: corrupt ROS 2 bag ({_one_line(exc)})") from None
+    finally:
+        try:
+            reader.close()
+        except Exception:  # closing a half-read corrupt file must not hide the first error
+            pass
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def read_twists(path: str | Path, topic: str = "/cmd_vel") -> tuple[np.ndarray, np.ndarray, str]:
+    """The twists on ``topic``: times, ns (int64, sorted), ``(vx, vy, omega)`` and the type.
+
+    Times are header stamps for TwistStamped (receive time where a stamp is zero) and receive
+    times for Twist; of messages with equal times the last one is kept.
+
+    Raises
+    ------
+    InputError
+        No such topic (the message lists the twist topics there are), an empty topic, a type
+        that is not a twist, a non-finite value, or a bag that cannot be read.
+    """
+    p = Path(path)
+    with _reader(p) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            twists = sorted({c.topic for c in reader.connections if c.msgtype in TWIST_TYPES})
+            there = (
+                f"twist topics: {', '.join(twists)}"
+                if twists
+                else "no Twist or TwistStamped topics at all (topics: "
+                + (", ".join(sorted({c.topic for c in reader.connections})) or "none")
+                + ")"
+            )
+            raise InputError(f"{p}: no topic '{topic}' in the bag; {there}")
+        types = sorted({c.msgtype for c in conns})
+        bad = [t for t in types if t not in TWIST_TYPES]
+        if bad:
+            raise InputError(
+                f"{p}: topic '{topic}' has type {bad[0]}, not geometry_msgs/msg/Twist or "
+                "TwistStamped"
+            )
+        if len(types) > 1:
+            raise InputError(f"{p}: topic '{topic}' mixes types {', '.join(types)}")
+        msgtype = types[0]
+        stamped = msgtype.endswith("TwistStamped")
+        times: list[int] = []
+        rows: list[tuple[float, float, float]] = []
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if stamped:
+                st = msg.header.stamp
+                stamp = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+                times.append(stamp if stamp != 0 else int(t_ns))
+                tw = msg.twist
+            else:
+                times.append(int(t_ns))
+                tw = msg
+            rows.append((tw.linear.x, tw.linear.y, tw.angular.z))
+    if not rows:
+        raise InputError(f"{p}: topic '{topic}' has no messages")
+    ns = np.array(times, dtype=np.int64)
+    values = np.array(rows, dtype=float)
+    bad_rows = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+    if bad_rows.size:
+        i = int(bad_rows[0])
+        raise InputError(
+            f"{p}: topic '{topic}' message #{i + 1} has a NaN or infinite twist "
+            f"{values[i].tolist()}"
+        )
+    order = np.argsort(ns, kind="stable")
+    ns, values = ns[order], values[order]
+    last = np.r_[ns[1:] != ns[:-1], True]
+    return ns[last], values[last], msgtype
+
+
+def load_bag_scenario(
+    path: str | Path, *, topic: str | None = None, cmd_timeout: float | None = None
+) -> Scenario:
+    """A command scenario from the twists on ``topic`` (default ``/cmd_vel``) of a bag.
+
+    The command is held between messages and zero from ``cmd_timeout`` s (default 0.5) after a
+    message with no newer one; the scenario runs until ``cmd_timeout`` s after the last message
+    (module docstring). Raises InputError as :func:`read_twists` does.
+    """
+    from icmplan.scenario import Scenario
+
+    topic = "/cmd_vel" if topic is None else topic
+    timeout = CMD_TIMEOUT if cmd_timeout is None else cmd_timeout
+    if (
+        isinstance(timeout, bool)
+        or not isinstance(timeout, int | float)
+        or not math.isfinite(timeout)
+        or timeout <= 0
+    ):
+        raise InputError(f"--cmd-timeout must be a positive number of seconds, got {timeout!r}")
+    p = Path(path)
+    ns, values, msgtype = read_twists(p, topic)
+    t = (ns - ns[0]) / 1e9
+    gap = np.flatnonzero(np.diff(t) > timeout)
+    if t.size:  # the watchdog after the last message ends the scenario rather than zeroing it
+        knots = np.concatenate([t, t[gap] + timeout])
+        vals = np.concatenate([values, np.zeros((gap.size, 3))])
+        order = np.argsort(knots, kind="stable")
+        knots, vals = knots[order], vals[order]
+    source = "header stamps" if msgtype.endswith("TwistStamped") else "receive times"
+    return Scenario(
+        name=p.stem if p.is_file() else p.name,
+        description=(
+            f"{topic} ({msgtype.rsplit('/', 1)[-1]}, {len(ns)} messages, times from {source}, "
+            f"t = 0 at {int(ns[0])} ns) from {p.name}; held, zero after {timeout:g} s without one"
+        ),
+        duration=float(t[-1] + timeout),
+        times=knots,
+        values=vals,
+        interp="hold",
+        source=str(p),
+    )
+
+
+# ------------------------------------------------------------------------------- runs -> MCAP
+_NUMPY = {
+    "bool": np.bool_,
+    "byte": np.uint8,
+    "char": np.uint8,
+    "octet": np.uint8,
+    "uint8": np.uint8,
+    "int8": np.int8,
+    "int16": np.int16,
+    "uint16": np.uint16,
+    "int32": np.int32,
+    "uint32": np.uint32,
+    "int64": np.int64,
+    "uint64": np.uint64,
+    "float32": np.float32,
+    "float64": np.float64,
+}
+
+
+class _Messages:
+    """Builds rosbags message objects with every unnamed field at its zero default."""
+
+    def __init__(self, ts: Any) -> None:
+        self.ts = ts
+        self._cache: dict[str, dict[str, Any]] = {}
+
+    def _default(self, node: Any) -> Any:
+        from rosbags.interfaces import Nodetype
+
+        kind, spec = node
+        if kind == Nodetype.BASE:
+            base = spec[0]
+            return "" if base == "string" else (False if base == "bool" else _NUMPY[base](0))
+        if kind == Nodetype.NAME:
+            return self.make(spec)
+        sub, count = spec
+        if sub[0] == Nodetype.BASE and sub[1][0] in _NUMPY:
+            return np.zeros(count if kind == Nodetype.ARRAY else 0, dtype=_NUMPY[sub[1][0]])
+        return [self._default(sub) for _ in range(count if kind == Nodetype.ARRAY else 0)]
+
+    def make(self, typename: str, **fields: Any) -> Any:
+        defaults = self._cache.get(typename)
+        if defaults is None:  # built once per type; shared defaults are only ever read
+            _, defs = self.ts.fielddefs[typename]
+            defaults = self._cache[typename] = {name: self._default(node) for name, node in defs}
+        return self.ts.types[typename](**{**defaults, **fields})
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, Path):
+        return str(o)
+    return repr(o)
+
+
+def _stamp_ns(stamp: float) -> int:
+    if isinstance(stamp, bool) or not isinstance(stamp, int | float) or not math.isfinite(stamp):
+        raise InputError(f"--stamp must be a time in seconds, got {stamp!r}")
+    if stamp < 0:
+        raise InputError(f"--stamp must be 0 or later, got {stamp!r}")
+    return round(stamp * 1e9)
+
+
+def _platform_of(run: Run) -> Platform:
+    from icmplan.platform import Platform
+
+    plat = run.meta.get("platform")
+    if not isinstance(plat, dict):
+        raise InputError("run: meta has no 'platform' (needed for joint names and geometry)")
+    try:
+        return Platform.from_dict(plat, where="run meta 'platform'")
+    except InputError as exc:
+        raise InputError(f"run: {exc}") from None
+
+
+def write_run_mcap(
+    run: Run, path: str | Path, *, platform: Platform | None = None, stamp: float = 0.0
+) -> None:
+    """Write ``run`` as a ROS 2 bag in one MCAP file at ``path``, atomically.
+
+    Parameters
+    ----------
+    run : Run
+    path : path of the ``.mcap`` file; a temporary folder beside it is renamed away, so
+        ``path`` is either the old file or the complete new one.
+    platform : Platform, optional
+        Joint names, steering zeros and geometry; default: from ``run.meta['platform']``.
+    stamp : float
+        Start time, s since the Unix epoch (message times are ``stamp + t``).
+
+    Raises
+    ------
+    InputError
+        If ``path`` cannot be written, rosbags is missing, or the run's meta has no platform.
+    """
+    from icmplan.kinematics import drive_command, icm_to_twist
+    from icmplan.runfile import check_writable
+
+    ts = _typestore()
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    t0 = _stamp_ns(stamp)
+    plat = platform if platform is not None else _platform_of(run)
+    if plat.n_wheels != run.n_wheels:
+        raise InputError(
+            f"run: {run.n_wheels} wheels, but platform '{plat.name}' has {plat.n_wheels}"
+        )
+    target = check_writable(path)
+    m = _Messages(ts)
+    n, w = run.n, run.n_wheels
+    dt = run.dt
+    stamps = t0 + np.round(np.asarray(run.t) * 1e9).astype(np.int64)
+    if n and (np.any(np.diff(stamps) <= 0) or stamps[0] < 0):
+        raise InputError("run: times 't' must increase and stamp + t must not be negative")
+    arrays = run.arrays()
+    row_keys = [key for key in arrays if key not in _NOT_ROWS]
+    layout = [[k, int(np.prod(arrays[k].shape[1:])), list(arrays[k].shape[1:])] for k in row_keys]
+    rows = np.concatenate(
+        [np.asarray(arrays[k], dtype=np.float64).reshape(n, -1) for k in row_keys], axis=1
+    )
+    meta_text = json.dumps(
+        {
+            "format": _FORMAT,
+            "layout": layout,
+            "steer_init": None if run.steer_init is None else run.steer_init.tolist(),
+            "stamp_ns": t0,
+            "meta": run.meta,
+        },
+        default=_json_default,
+        allow_nan=True,
+    )
+    steer_names, drive_names = plat.joint_names
+    names = [*steer_names, *drive_names]
+    zeros = plat.steer_zeros
+
+    def joint_rows(steer: np.ndarray, speed: np.ndarray, steer_prev: np.ndarray) -> np.ndarray:
+        rate = np.diff(np.vstack([steer_prev[None, :], steer]), axis=0) / dt
+        drive = np.asarray(drive_command(plat, speed, rate))
+        return np.hstack([steer - zeros, np.cumsum(drive, axis=0) * dt, rate, drive])
+
+    setpoints = np.hstack(
+        [
+            np.asarray(run.steer) - zeros,
+            np.cumsum(drive_command(plat, run.wheel_speed, run.steer_rate), axis=0) * dt,
+            run.steer_rate,
+            drive_command(plat, run.wheel_speed, run.steer_rate),
+        ]
+    )
+    actual = None
+    if run.steer_actual is not None and run.speed_actual is not None:
+        actual = joint_rows(
+            np.asarray(run.steer_actual), np.asarray(run.speed_actual), run.initial_steer
+        )
+    # Planar ICM of the controller's output and the axles it should sit on.
+    out_twist = np.asarray(icm_to_twist(np.asarray(run.icm), plat.d_max))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        icm_xy = np.stack(
+            [-out_twist[:, 1] / out_twist[:, 2], out_twist[:, 0] / out_twist[:, 2]], 1
+        )
+    icm_on = np.all(np.isfinite(icm_xy), axis=1) & (np.hypot(*icm_xy.T) <= ICM_RANGE)
+    axle_steer = np.asarray(run.steer_actual if run.steer_actual is not None else run.steer)
+    axes, offsets = plat.axes, plat.offsets
+
+    latched = Qos(
+        QosHistory.KEEP_LAST,
+        1,
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL,
+        QosTime(0, 0),
+        QosTime(0, 0),
+        QosLiveliness.AUTOMATIC,
+        QosTime(0, 0),
+        False,
+    )
+
+    def header(k: int, frame: str) -> Any:
+        sec, nsec = divmod(int(stamps[k]), 1_000_000_000)
+        return m.make(
+            "std_msgs/msg/Header",
+            stamp=m.make("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
+            frame_id=frame,
+        )  # fmt: skip
+
+    def vec(x: Any, y: Any, z: float = 0.0, kind: str = "Vector3") -> Any:
+        return m.make(f"geometry_msgs/msg/{kind}", x=float(x), y=float(y), z=float(z))
+
+    def quat(heading: float) -> Any:
+        return m.make(
+            "geometry_msgs/msg/Quaternion",
+            x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2),
+        )  # fmt: skip
+
+    def color(r: float, g: float, b: float) -> Any:
+        return m.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0)
+
+    def joint_state(k: int, row: np.ndarray) -> Any:
+        return m.make(
+            "sensor_msgs/msg/JointState",
+            header=header(k, ""),
+            name=names,
+            position=np.ascontiguousarray(row[: 2 * w]),
+            velocity=np.ascontiguousarray(row[2 * w :]),
+        )
+
+    def markers(k: int) -> Any:
+        s = axle_steer[k]
+        cx = axes[:, 0] + offsets * np.sin(s)
+        cy = axes[:, 1] - offsets * np.cos(s)
+        pts = []
+        for i in range(w):
+            if icm_on[k]:
+                end = (icm_xy[k, 0], icm_xy[k, 1])
+            else:
+                end = (cx[i] - 0.3 * math.sin(s[i]), cy[i] + 0.3 * math.cos(s[i]))
+            pts += [vec(cx[i], cy[i], kind="Point"), vec(*end, kind="Point")]
+        pose0 = m.make(
+            "geometry_msgs/msg/Pose", position=vec(0, 0, kind="Point"), orientation=quat(0)
+        )
+        sphere_pose = m.make(
+            "geometry_msgs/msg/Pose",
+            position=vec(
+                icm_xy[k, 0] if icm_on[k] else 0.0, icm_xy[k, 1] if icm_on[k] else 0.0, kind="Point"
+            ),
+            orientation=quat(0),
+        )
+        return m.make(
+            "visualization_msgs/msg/MarkerArray",
+            markers=[
+                m.make(
+                    "visualization_msgs/msg/Marker",
+                    header=header(k, "base_link"), ns="icm", id=0, type=2,
+                    action=0 if icm_on[k] else 2, pose=sphere_pose, scale=vec(0.06, 0.06, 0.06),
+                    color=color(0.9, 0.2, 0.1),
+                ),
+                m.make(
+                    "visualization_msgs/msg/Marker",
+                    header=header(k, "base_link"), ns="wheel_axes", id=0, type=5, action=0,
+                    pose=pose0, scale=vec(0.01, 0.0, 0.0), color=color(0.1, 0.4, 0.9), points=pts,
+                ),
+            ],
+        )  # fmt: skip
+
+    parent = target.parent
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=parent))
+    try:
+        bagdir = tmpdir / "bag"
+        with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+
+            def conn(topic: str, typename: str, qos: Any = ()) -> Any:
+                return writer.add_connection(
+                    topic, typename, typestore=ts, offered_qos_profiles=qos
+                )
+
+            c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
+            c_cmd = conn("/cmd_vel", "geometry_msgs/msg/TwistStamped")
+            c_set = conn("/icmplan/wheel_setpoints", "sensor_msgs/msg/JointState")
+            c_act = (
+                conn("/joint_states", "sensor_msgs/msg/JointState") if actual is not None else None
+            )
+            c_odom = conn("/odom", "nav_msgs/msg/Odometry")
+            c_tf = conn("/tf", "tf2_msgs/msg/TFMessage")
+            c_mark = conn("/icmplan/markers", "visualization_msgs/msg/MarkerArray")
+            c_slip = conn("/icmplan/slip", "std_msgs/msg/Float64")
+            c_mode = conn("/icmplan/mode", "std_msgs/msg/Int32")
+            c_run = conn(_RUN_TOPIC, "std_msgs/msg/Float64MultiArray")
+
+            def put(c: Any, k: int, msg: Any) -> None:
+                writer.write(c, int(stamps[k]) if n else t0, ts.serialize_cdr(msg, c.msgtype))
+
+            put(c_meta, 0, m.make("std_msgs/msg/String", data=meta_text))
+            dim = m.make(
+                "std_msgs/msg/MultiArrayDimension", label="row", size=rows.shape[1],
+                stride=rows.shape[1],
+            )  # fmt: skip
+            row_layout = m.make("std_msgs/msg/MultiArrayLayout", dim=[dim], data_offset=0)
+            for k in range(n):
+                cmd, tw, pose = run.cmd[k], run.twist[k], run.pose[k]
+                put(
+                    c_cmd,
+                    k,
+                    m.make(
+                        "geometry_msgs/msg/TwistStamped",
+                        header=header(k, "base_link"),
+                        twist=m.make(
+                            "geometry_msgs/msg/Twist",
+                            linear=vec(cmd[0], cmd[1]),
+                            angular=vec(0, 0, cmd[2]),
+                        ),
+                    ),
+                )
+                put(c_set, k, joint_state(k, setpoints[k]))
+                if c_act is not None and actual is not None:
+                    put(c_act, k, joint_state(k, actual[k]))
+                pose_msg = m.make(
+                    "geometry_msgs/msg/Pose",
+                    position=vec(pose[0], pose[1], kind="Point"),
+                    orientation=quat(pose[2]),
+                )
+                put(
+                    c_odom,
+                    k,
+                    m.make(
+                        "nav_msgs/msg/Odometry",
+                        header=header(k, "odom"),
+                        child_frame_id="base_link",
+                        pose=m.make("geometry_msgs/msg/PoseWithCovariance", pose=pose_msg),
+                        twist=m.make(
+                            "geometry_msgs/msg/TwistWithCovariance",
+                            twist=m.make(
+                                "geometry_msgs/msg/Twist",
+                                linear=vec(tw[0], tw[1]),
+                                angular=vec(0, 0, tw[2]),
+                            ),
+                        ),
+                    ),
+                )
+                tf = m.make(
+                    "geometry_msgs/msg/TransformStamped",
+                    header=header(k, "odom"),
+                    child_frame_id="base_link",
+                    transform=m.make(
+                        "geometry_msgs/msg/Transform",
+                        translation=vec(pose[0], pose[1]),
+                        rotation=quat(pose[2]),
+                    ),
+                )
+                put(c_tf, k, m.make("tf2_msgs/msg/TFMessage", transforms=[tf]))
+                put(c_mark, k, markers(k))
+                put(c_slip, k, m.make("std_msgs/msg/Float64", data=float(run.slip[k])))
+                put(c_mode, k, m.make("std_msgs/msg/Int32", data=int(run.mode[k])))
+                put(
+                    c_run,
+                    k,
+                    m.make("std_msgs/msg/Float64MultiArray", layout=row_layout, data=rows[k]),
+                )
+        files = list(bagdir.glob("*.mcap"))
+        if len(files) != 1:
+            raise InputError(f"{target}: rosbags wrote {len(files)} MCAP files, expected one")
+        os.replace(files[0], target)
+    except OSError as exc:
+        raise InputError(f"{target}: cannot write output ({exc.strerror or exc})") from None
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def load_run_mcap(path: str | Path) -> Run:
+    """Read a run written by :func:`write_run_mcap`: the same arrays, exactly, and its meta.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read or holds no icmplan run (no ``/icmplan/meta`` and
+        ``/icmplan/run`` topics of the expected form).
+    """
+    from icmplan.runfile import Run
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such run file")
+    with _reader(p) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        for topic in (_META_TOPIC, _RUN_TOPIC):
+            if topic not in conns:
+                raise InputError(f"{p}: not an icmplan run (no topic '{topic}')")
+        head = None
+        for conn, _, raw in reader.messages(connections=[conns[_META_TOPIC]]):
+            head = json.loads(reader.deserialize(raw, conn.msgtype).data)
+            break
+        if not isinstance(head, dict) or head.get("format") != _FORMAT:
+            raise InputError(f"{p}: not an icmplan run ('{_META_TOPIC}' is not {_FORMAT})")
+        data = [
+            np.asarray(reader.deserialize(raw, conn.msgtype).data, dtype=float)
+            for conn, _, raw in reader.messages(connections=[conns[_RUN_TOPIC]])
+        ]
+    layout = head["layout"]
+    width = sum(int(wd) for _, wd, _ in layout)
+    rows = np.vstack(data) if data else np.zeros((0, width))
+    if rows.shape[1] != width:
+        raise InputError(f"{p}: '{_RUN_TOPIC}' rows have {rows.shape[1]} values, layout {width}")
+    kwargs: dict[str, Any] = {}
+    col = 0
+    for key, wd, tail in layout:
+        kwargs[key] = rows[:, col : col + wd].reshape(rows.shape[0], *tail)
+        col += wd
+    if head.get("steer_init") is not None:
+        kwargs["steer_init"] = np.asarray(head["steer_init"], dtype=float)
+    meta = head.get("meta")
+    if not isinstance(meta, dict):
+        raise InputError(f"{p}: run meta must be a JSON object")
+    try:
+        return Run(meta=meta, **kwargs)
+    except (InputError, TypeError) as exc:
+        raise InputError(f"{p}: {_one_line(exc)}") from None
