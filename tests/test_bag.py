@@ -63,7 +63,9 @@ def _write_bag(
             other = w.add_connection("/chatter", "std_msgs/msg/String", typestore=TS)
             w.add_connection("/teleop/cmd_vel", "geometry_msgs/msg/Twist", typestore=TS)
             w.add_connection("/empty_cmd", "geometry_msgs/msg/Twist", typestore=TS)
-            w.write(other, T0, TS.serialize_cdr(TS.types["std_msgs/msg/String"]("hi"), other.msgtype))
+            w.write(
+                other, T0, TS.serialize_cdr(TS.types["std_msgs/msg/String"]("hi"), other.msgtype)
+            )
         for k, (off, val) in enumerate(zip(offsets, values, strict=True)):
             msg = _twist(*val)
             stamp = T0 + off
@@ -140,8 +142,8 @@ def test_topic_option_and_other_topic(tmp_path):
         (lambda p: _write_bag(p), {"topic": "/nope"}, r"twist topics: /cmd_vel, /empty_cmd, /tel"),
         (lambda p: _write_bag(p), {"topic": "/chatter"}, "has type std_msgs/msg/String, not"),
         (lambda p: _write_bag(p), {"topic": "/empty_cmd"}, "has no messages"),
-        (lambda p: _write_bag(p), {"cmd_timeout": 0.0}, "--cmd-timeout must be positive"),
-        (lambda p: _write_bag(p), {"cmd_timeout": math.inf}, "--cmd-timeout must be positive"),
+        (lambda p: _write_bag(p), {"cmd_timeout": 0.0}, "--cmd-timeout must be a positive"),
+        (lambda p: _write_bag(p), {"cmd_timeout": math.inf}, "--cmd-timeout must be a positive"),
         (lambda p: _garbage(p, b"not a bag at all" * 10), {}, "not a readable ROS 2 bag"),
         (lambda p: _truncated(p), {}, "ROS 2 bag"),
         (lambda p: _nan_bag(p), {}, "NaN or infinite twist"),
@@ -276,7 +278,9 @@ def test_npz_to_mcap_round_trip_and_mcap_reader(tmp_path):
     np.testing.assert_allclose(
         [(m.pose.pose.position.x, m.pose.pose.position.y) for _, m in odom], run.pose[:, :2]
     )
-    heading = [2 * math.atan2(m.pose.pose.orientation.z, m.pose.pose.orientation.w) for _, m in odom]
+    heading = [
+        2 * math.atan2(m.pose.pose.orientation.z, m.pose.pose.orientation.w) for _, m in odom
+    ]
     np.testing.assert_allclose(np.unwrap(heading), run.pose[:, 2], atol=1e-12)
     np.testing.assert_allclose([m.twist.twist.angular.z for _, m in odom], run.twist[:, 2])
     np.testing.assert_allclose(
@@ -289,7 +293,9 @@ def test_npz_to_mcap_round_trip_and_mcap_reader(tmp_path):
     assert js.header.stamp.sec == int((round(stamp * 1e9) + round(run.t[5] * 1e9)) // 10**9)
     sp = got["/icmplan/wheel_setpoints"][7][1]
     np.testing.assert_allclose(sp.velocity[:3], run.steer_rate[7])
-    np.testing.assert_allclose(sp.velocity[3:], run.wheel_speed[7] / platform.radii)  # kappa = d = 0
+    np.testing.assert_allclose(
+        sp.velocity[3:], run.wheel_speed[7] / platform.radii
+    )  # kappa = d = 0
     assert [m.data for _, m in got["/icmplan/mode"]] == run.mode.tolist()
     np.testing.assert_array_equal([m.data for _, m in got["/icmplan/slip"]], run.slip)
     tf = got["/tf"][3][1].transforms[0]
@@ -303,7 +309,8 @@ def test_npz_to_mcap_round_trip_and_mcap_reader(tmp_path):
 
 def test_axle_lines_meet_at_the_icm(tmp_path):
     platform = Platform.care_o_bot_3()
-    run = _run(platform, "raw", 1.0)
+    cmd = np.tile([0.3, 0.1, 0.5], (50, 1))  # ICM at (-0.2, 0.6) m
+    run = simulate(platform, cmd, make_controller("spherical", platform), scenario="turn")
     path = tmp_path / "r.mcap"
     write_run_mcap(run, path)
     with AnyReader([path]) as reader:

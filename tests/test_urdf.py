@@ -349,3 +349,60 @@ def test_care_o_bot_4_preset():
         "b_caster_rotation_joint",
         "fr_caster_rotation_joint",
     )
+
+
+@pytest.mark.parametrize("name", ["raw", "cartesian", "spherical", "pid", "cob", "greedy", "mpc"])
+def test_every_controller_runs_on_care_o_bot_4(name):
+    from icmplan.controllers import make_controller
+    from icmplan.runfile import summarize
+    from icmplan.scenario import load_scenario
+    from icmplan.sim import simulate
+    from icmplan.smoothing import RuckigSmoother
+
+    p = Platform.care_o_bot_4()
+    _, cmd = load_scenario("problems/slalom.toml").sample(p.dt)
+    run = simulate(
+        p,
+        cmd[:75],
+        make_controller(name, p),
+        initial_steer=p.rest_steer,
+        smoother=RuckigSmoother(p),
+        scenario="slalom",
+    )
+    s = summarize(run)
+    assert s["violations"] == 0, s
+    assert np.all(np.isfinite(run.steer)) and np.all(np.isfinite(run.wheel_speed))
+    assert run.steer[0, 1] == pytest.approx(-math.pi, abs=0.5)  # the back wheel starts at rest
+    assert s["tracking_rms"] < 0.3
+
+
+def test_planner_on_care_o_bot_4(tmp_path, capsys):
+    out = tmp_path / "plan.npz"
+    rc = main(
+        ["plan", "problems/p2p_translate.toml", "--platform", "care-o-bot-4", "--out", str(out)]
+    )
+    assert rc == 0, capsys.readouterr()
+    from icmplan.runfile import load_run
+
+    assert load_run(out).n_wheels == 3
+
+
+def test_compare_on_care_o_bot_4_short(tmp_path, capsys):
+    scen = tmp_path / "short.toml"
+    scen.write_text(
+        'name = "short"\nduration = 1.5\n[commands]\ninterp = "linear"\n'
+        "points = [[0.0, 0.0, 0.0, 0.0], [1.0, 0.5, 0.2, 0.6]]\n"
+    )
+    out = tmp_path / "cmp"
+    rc = main(["compare", str(scen), "--platform", "care-o-bot-4", "--out", str(out)])
+    assert rc == 0, capsys.readouterr()
+    assert "mpc" in capsys.readouterr().out
+
+
+@pytest.mark.integration
+def test_compare_slalom_on_care_o_bot_4(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert (
+        main(["compare", "problems/slalom.toml", "--platform", "care-o-bot-4", "--out", str(out)])
+        == 0
+    )
