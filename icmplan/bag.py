@@ -49,6 +49,7 @@ import json
 import math
 import os
 import shutil
+import struct
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -151,6 +152,30 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+_TWIST = struct.Struct("<6d")
+_STAMP = struct.Struct("<iII")
+
+
+def _decode_twist(raw: Any, stamped: bool) -> tuple[int, float, float, float] | None:
+    """``(stamp ns, vx, vy, omega)`` from a little-endian CDR Twist/TwistStamped, else None.
+
+    The layout is fixed by the message definitions (6 float64 after an optional header of
+    int32 sec, uint32 nanosec and a string, 8-aligned); anything else goes to rosbags.
+    """
+    b = bytes(raw)
+    if len(b) < 52 or b[0] != 0 or b[1] != 1:
+        return None
+    pos, stamp = 0, 0
+    if stamped:
+        sec, nsec, slen = _STAMP.unpack_from(b, 4)
+        stamp = sec * 1_000_000_000 + nsec
+        pos = (12 + slen + 7) & ~7
+    if len(b) < 4 + pos + 48:
+        return None
+    v = _TWIST.unpack_from(b, 4 + pos)
+    return stamp, v[0], v[1], v[5]
+
+
 def read_twists(path: str | Path, topic: str = "/cmd_vel") -> tuple[np.ndarray, np.ndarray, str]:
     """The twists on ``topic``: times, ns (int64, sorted), ``(vx, vy, omega)`` and the type.
 
@@ -190,16 +215,17 @@ def read_twists(path: str | Path, topic: str = "/cmd_vel") -> tuple[np.ndarray, 
         times: list[int] = []
         rows: list[tuple[float, float, float]] = []
         for conn, t_ns, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            if stamped:
-                st = msg.header.stamp
-                stamp = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-                times.append(stamp if stamp != 0 else int(t_ns))
-                tw = msg.twist
-            else:
-                times.append(int(t_ns))
-                tw = msg
-            rows.append((tw.linear.x, tw.linear.y, tw.angular.z))
+            fast = _decode_twist(raw, stamped)
+            if fast is not None:
+                stamp, vx, vy, wz = fast
+            else:  # not little-endian CDR as ROS 2 writes it: the general deserializer
+                msg = reader.deserialize(raw, conn.msgtype)
+                tw = msg.twist if stamped else msg
+                st = msg.header.stamp if stamped else None
+                stamp = int(st.sec) * 1_000_000_000 + int(st.nanosec) if st is not None else 0
+                vx, vy, wz = tw.linear.x, tw.linear.y, tw.angular.z
+            times.append(stamp if stamped and stamp != 0 else int(t_ns))
+            rows.append((vx, vy, wz))
     if not rows:
         raise InputError(f"{p}: topic '{topic}' has no messages")
     ns = np.array(times, dtype=np.int64)

@@ -371,3 +371,55 @@ def test_write_failures_keep_the_old_file(tmp_path):
     with pytest.raises(InputError, match="not an icmplan run"):
         load_run(_write_bag(tmp_path / "b", "mcap").glob("*.mcap").__next__())
     assert main(["export", str(target), "--out", str(tmp_path / "x.npz")]) == 2
+
+
+def test_fast_decoder_agrees_with_rosbags():
+    from icmplan.bag import _decode_twist
+
+    rng = np.random.default_rng(3)
+    for k in range(12):
+        tw = _twist(*rng.normal(size=3))
+        raw = TS.serialize_cdr(tw, "geometry_msgs/msg/Twist")
+        assert _decode_twist(raw, False) == (0, tw.linear.x, tw.linear.y, tw.angular.z)
+        hdr = TS.types["std_msgs/msg/Header"](
+            stamp=TS.types["builtin_interfaces/msg/Time"](sec=1_700_000_000 + k, nanosec=k * 7),
+            frame_id="b" * k,  # every string length: the twist's 8-byte alignment moves
+        )
+        st = TS.types["geometry_msgs/msg/TwistStamped"](header=hdr, twist=tw)
+        raw = TS.serialize_cdr(st, "geometry_msgs/msg/TwistStamped")
+        want = ((1_700_000_000 + k) * 10**9 + k * 7, tw.linear.x, tw.linear.y, tw.angular.z)
+        assert _decode_twist(raw, True) == want
+        be = TS.serialize_cdr(st, "geometry_msgs/msg/TwistStamped", little_endian=False)
+        assert _decode_twist(be, True) is None  # big-endian CDR: rosbags decodes it
+
+
+def test_big_endian_bag_is_read_too(tmp_path):
+    bag = tmp_path / "be"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=TS)
+        for k, val in enumerate(VALUES):
+            raw = TS.serialize_cdr(_twist(*val), c.msgtype, little_endian=False)
+            w.write(c, T0 + OFFSETS[k], raw)
+    t, cmd = load_scenario(bag).sample(0.02)
+    np.testing.assert_array_equal(cmd, _reference(t, 0.5))
+
+
+_QUICK = ("--minutes", "0.05", "--repeats", "1", "--export")
+
+
+def test_bench_script_runs(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run(
+        [sys.executable, str(root / "scripts" / "bench_bag.py"), *_QUICK],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env=dict(os.environ, MPLBACKEND="Agg"),
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "median" in r.stdout and "export" in r.stdout

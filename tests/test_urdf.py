@@ -376,27 +376,37 @@ def test_every_controller_runs_on_care_o_bot_4(name):
     assert s["tracking_rms"] < 0.3
 
 
+_SHORT = (
+    'name = "short"\nduration = 1.5\n[commands]\ninterp = "linear"\n'
+    "points = [[0.0, 0.0, 0.0, 0.0], [1.0, 0.5, 0.2, 0.6]]\n"
+)
+
+
 def test_planner_on_care_o_bot_4(tmp_path, capsys):
-    out = tmp_path / "plan.npz"
-    rc = main(
-        ["plan", "problems/p2p_translate.toml", "--platform", "care-o-bot-4", "--out", str(out)]
-    )
-    assert rc == 0, capsys.readouterr()
     from icmplan.runfile import load_run
 
+    scen = tmp_path / "short.toml"
+    scen.write_text(_SHORT)
+    out = tmp_path / "plan.npz"
+    assert main(["plan", str(scen), "--platform", "care-o-bot-4", "--out", str(out)]) == 0
     assert load_run(out).n_wheels == 3
+    capsys.readouterr()
 
 
 def test_compare_on_care_o_bot_4_short(tmp_path, capsys):
     scen = tmp_path / "short.toml"
-    scen.write_text(
-        'name = "short"\nduration = 1.5\n[commands]\ninterp = "linear"\n'
-        "points = [[0.0, 0.0, 0.0, 0.0], [1.0, 0.5, 0.2, 0.6]]\n"
-    )
+    scen.write_text(_SHORT)
     out = tmp_path / "cmp"
-    rc = main(["compare", str(scen), "--platform", "care-o-bot-4", "--out", str(out)])
-    assert rc == 0, capsys.readouterr()
+    argv = ["compare", str(scen), "--platform", "care-o-bot-4", "--controllers", "raw,pid,mpc"]
+    assert main([*argv, "--out", str(out)]) == 0
     assert "mpc" in capsys.readouterr().out
+
+
+@pytest.mark.integration
+def test_plan_pose_task_on_care_o_bot_4(tmp_path, capsys):
+    out = tmp_path / "plan.npz"
+    argv = ["plan", "problems/p2p_translate.toml", "--platform", "care-o-bot-4"]
+    assert main([*argv, "--out", str(out)]) == 0
 
 
 @pytest.mark.integration
