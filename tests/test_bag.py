@@ -248,8 +248,7 @@ def test_npz_to_mcap_round_trip_and_mcap_reader(tmp_path):
     assert back.meta == src.meta
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp left
 
-    from mcap.reader import make_reader
-
+    make_reader = pytest.importorskip("mcap.reader").make_reader
     with mcap_path.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
@@ -423,3 +422,15 @@ def test_bench_script_runs(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "median" in r.stdout and "export" in r.stdout
+
+
+def test_missing_rosbags_names_the_extra(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)
+    bag = _write_bag(tmp_path / "bag")
+    with pytest.raises(InputError, match=r"pip install 'icmplan\[ros\]'"):
+        load_scenario(bag)
+    out = tmp_path / "run.mcap"
+    assert main(["sim", "problems/slalom.toml", "--controller", "raw", "--out", str(out)]) == 2
+    assert "icmplan[ros]" in capsys.readouterr().err and not out.exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from pathlib import Path
 
@@ -12,7 +13,9 @@ from icmplan.cli import main
 from icmplan.errors import InputError
 from icmplan.platform import Platform, load_platform
 
-pytest.importorskip("yourdfpy")
+_urdf = pytest.mark.skipif(
+    importlib.util.find_spec("yourdfpy") is None, reason="needs the ros extra (yourdfpy)"
+)
 
 # Care-O-bot 3's base as its public description has it (cob_description cob3_base): casters at
 # (±0.235, ±0.185) m, 0.075 m up; the wheel cylinder radius 0.074792 m; here each wheel joint is
@@ -120,6 +123,7 @@ def _write(tmp_path: Path, text: str, name: str = "robot.urdf") -> Path:
     return path
 
 
+@_urdf
 def test_cob3_base_recovers_axes_offsets_radii(tmp_path):
     p = load_platform(_write(tmp_path, _cob3()))
     assert [w.name for w in p.wheels] == ["fl", "bl", "br", "fr"]
@@ -136,12 +140,14 @@ def test_cob3_base_recovers_axes_offsets_radii(tmp_path):
     assert p.name == "cob3_base"
 
 
+@_urdf
 def test_offset_sign_follows_spec(tmp_path):
     # The wheel on the +y side of its axis at s = 0 is d < 0 (contact = axis + d·(sin s, −cos s)).
     p = load_platform(_write(tmp_path, _cob3(side=+D_COB3)))
     np.testing.assert_allclose(p.offsets, -D_COB3, atol=1e-12)
 
 
+@_urdf
 def test_turned_steering_frame_keeps_its_zero(tmp_path):
     # A steering joint turned by pi in the description, with its wheel on the other side: the
     # same geometry (axis + d·(sin s, −cos s)), but joint position 0 is s = pi.
@@ -157,6 +163,7 @@ def test_turned_steering_frame_keeps_its_zero(tmp_path):
     np.testing.assert_allclose(p2.offsets, D_COB3, atol=1e-9)
 
 
+@_urdf
 def test_contact_point_matches_the_description_at_any_joint_angle(tmp_path):
     """The kinematic contact point (SPEC §2) at s = q + steer_zero is where the URDF's wheel is."""
     body = "".join(
@@ -174,6 +181,7 @@ def test_contact_point_matches_the_description_at_any_joint_angle(tmp_path):
             np.testing.assert_allclose(got, want, atol=1e-12)
 
 
+@_urdf
 def test_three_wheel_base_and_mesh_radius_from_footprint_height(tmp_path):
     wheels = (("fl", 0.12422, 0.21515), ("b", -0.24844, 0.0), ("fr", 0.12422, -0.21515))
     body = "".join(_caster(n, x, y, z=0.0782, side=0.0, geometry="mesh") for n, x, y in wheels)
@@ -202,6 +210,7 @@ def test_three_wheel_base_and_mesh_radius_from_footprint_height(tmp_path):
     assert q.limits.drive_speed == pytest.approx(12.267 * 0.08)
 
 
+@_urdf
 def test_toml_overrides_coupling_and_limits(tmp_path):
     _write(tmp_path, _cob3())
     toml = tmp_path / "cob3.toml"
@@ -221,6 +230,7 @@ def test_toml_overrides_coupling_and_limits(tmp_path):
     assert Platform.from_toml(again) == p
 
 
+@_urdf
 def test_xacro(tmp_path):
     pytest.importorskip("xacrodoc")
     macro = """<?xml version="1.0"?>
@@ -275,6 +285,7 @@ def test_xacro(tmp_path):
     np.testing.assert_allclose(p.radii, R_COB3, atol=1e-9)
 
 
+@_urdf
 @pytest.mark.parametrize(
     ("text", "match"),
     [
@@ -294,6 +305,7 @@ def test_xacro(tmp_path):
         ("<robot name='x'><link name='a'>", "not a readable robot description"),
     ],
 )
+@_urdf
 def test_bad_descriptions_one_line_exit_2(tmp_path, capsys, text, match):
     path = _write(tmp_path, text)
     with pytest.raises(InputError, match=match):
@@ -305,6 +317,7 @@ def test_bad_descriptions_one_line_exit_2(tmp_path, capsys, text, match):
     assert err.startswith("icmplan: error:") and "\n" not in err
 
 
+@_urdf
 def test_trailing_caster_is_refused(tmp_path):
     body = "".join(_caster(n, x, y) for n, x, y in COB3_CASTERS).replace(
         'xyz="0 -0.022 0"', 'xyz="0.03 -0.022 0"'
@@ -313,6 +326,7 @@ def test_trailing_caster_is_refused(tmp_path):
         load_platform(_write(tmp_path, _robot(body)))
 
 
+@_urdf
 def test_toml_unknown_keys_and_wheels(tmp_path):
     _write(tmp_path, _cob3())
     for text, match in (
@@ -328,6 +342,7 @@ def test_toml_unknown_keys_and_wheels(tmp_path):
             Platform.from_toml(toml)
 
 
+@_urdf
 def test_base_link_option(tmp_path):
     path = _write(tmp_path, _cob3())
     with pytest.raises(InputError, match="--base-link 'nope'"):
@@ -416,3 +431,13 @@ def test_compare_slalom_on_care_o_bot_4(tmp_path, capsys):
         main(["compare", "problems/slalom.toml", "--platform", "care-o-bot-4", "--out", str(out)])
         == 0
     )
+
+
+def test_missing_extra_names_it(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "yourdfpy", None)
+    path = tmp_path / "r.urdf"
+    path.write_text("<robot name='r'/>")
+    with pytest.raises(InputError, match=r"pip install 'icmplan\[ros\]'"):
+        load_platform(path)
