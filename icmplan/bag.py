@@ -1,8 +1,8 @@
 """ROS 2 bags in and out, without a ROS installation (``rosbags``; extra ``icmplan[ros]``).
 
-In: :func:`load_bag_scenario` reads ``geometry_msgs/msg/Twist`` or ``TwistStamped`` commands from
-a rosbag2 folder (sqlite3 or MCAP storage) or a single ``.mcap`` file into a
-:class:`~icmplan.scenario.Scenario`. Each message's time is its header stamp for
+In: :func:`bag_commands` reads ``geometry_msgs/msg/Twist`` or ``TwistStamped`` commands from
+a rosbag2 folder (sqlite3 or MCAP storage) or a single ``.mcap`` file as hold knots
+(``load_scenario`` makes a Scenario of them). Each message's time is its header stamp for
 ``TwistStamped`` (the receive time where the stamp is zero, i.e. unset) and the bag's receive
 time for ``Twist``; time 0 is the first message. The command is the latest message's twist
 (``linear.x``, ``linear.y``, ``angular.z``) held until the next one, and zero from
@@ -10,7 +10,7 @@ time for ``Twist``; time 0 is the first message. The command is the latest messa
 scenario ends ``cmd_timeout`` s after the last message.
 
 Out: :func:`write_run_mcap` writes a run as a ROS 2 bag in one MCAP file (cdr-serialised
-standard messages, opened by Foxglove and ``ros2 bag play``); :func:`load_run_mcap` reads it
+standard messages, opened by Foxglove and ``ros2 bag play``); :func:`read_run_mcap` reads it
 back to the same arrays, bit for bit, from its ``/icmplan/run`` rows. Topics (stamps: the run's
 ``t`` plus a start time):
 
@@ -53,6 +53,7 @@ import struct
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -62,15 +63,14 @@ from icmplan.errors import InputError
 
 if TYPE_CHECKING:
     from icmplan.platform import Platform
-    from icmplan.runfile import Run
-    from icmplan.scenario import Scenario
 
 __all__ = [
     "ICM_RANGE",
     "TWIST_TYPES",
+    "BagCommands",
+    "bag_commands",
     "is_bag",
-    "load_bag_scenario",
-    "load_run_mcap",
+    "read_run_mcap",
     "read_twists",
     "require_ros",
     "write_run_mcap",
@@ -243,17 +243,39 @@ def read_twists(path: str | Path, topic: str = "/cmd_vel") -> tuple[np.ndarray, 
     return ns[last], values[last], msgtype
 
 
-def load_bag_scenario(
+@dataclass(frozen=True, eq=False)
+class BagCommands:
+    """A bag's commands as hold knots: what :func:`icmplan.scenario.load_scenario` makes a
+    Scenario of (``interp = "hold"``).
+
+    Attributes
+    ----------
+    name, description, source : str
+    duration : float
+        s: ``cmd_timeout`` after the last message.
+    times : ndarray, shape (m,)
+        Knot times, s, from 0 (the first message), increasing.
+    values : ndarray, shape (m, 3)
+        ``(vx, vy, omega)`` from each knot on; zero rows where the watchdog stops the base.
+    """
+
+    name: str
+    description: str
+    duration: float
+    times: np.ndarray
+    values: np.ndarray
+    source: str
+
+
+def bag_commands(
     path: str | Path, *, topic: str | None = None, cmd_timeout: float | None = None
-) -> Scenario:
-    """A command scenario from the twists on ``topic`` (default ``/cmd_vel``) of a bag.
+) -> BagCommands:
+    """The commands on ``topic`` (default ``/cmd_vel``) of a bag as hold knots.
 
     The command is held between messages and zero from ``cmd_timeout`` s (default 0.5) after a
-    message with no newer one; the scenario runs until ``cmd_timeout`` s after the last message
-    (module docstring). Raises InputError as :func:`read_twists` does.
+    message with no newer one; it runs until ``cmd_timeout`` s after the last message (module
+    docstring). Raises InputError as :func:`read_twists` does.
     """
-    from icmplan.scenario import Scenario
-
     topic = "/cmd_vel" if topic is None else topic
     timeout = CMD_TIMEOUT if cmd_timeout is None else cmd_timeout
     if (
@@ -273,7 +295,7 @@ def load_bag_scenario(
         order = np.argsort(knots, kind="stable")
         knots, vals = knots[order], vals[order]
     source = "header stamps" if msgtype.endswith("TwistStamped") else "receive times"
-    return Scenario(
+    return BagCommands(
         name=p.stem if p.is_file() else p.name,
         description=(
             f"{topic} ({msgtype.rsplit('/', 1)[-1]}, {len(ns)} messages, times from {source}, "
@@ -282,7 +304,6 @@ def load_bag_scenario(
         duration=float(t[-1] + timeout),
         times=knots,
         values=vals,
-        interp="hold",
         source=str(p),
     )
 
@@ -357,7 +378,7 @@ def _stamp_ns(stamp: float) -> int:
     return round(stamp * 1e9)
 
 
-def _platform_of(run: Run) -> Platform:
+def _platform_of(run: Any) -> Platform:
     from icmplan.platform import Platform
 
     plat = run.meta.get("platform")
@@ -370,7 +391,7 @@ def _platform_of(run: Run) -> Platform:
 
 
 def write_run_mcap(
-    run: Run, path: str | Path, *, platform: Platform | None = None, stamp: float = 0.0
+    run: Any, path: str | Path, *, platform: Platform | None = None, stamp: float = 0.0
 ) -> None:
     """Write ``run`` as a ROS 2 bag in one MCAP file at ``path``, atomically.
 
@@ -390,7 +411,6 @@ def write_run_mcap(
         If ``path`` cannot be written, rosbags is missing, or the run's meta has no platform.
     """
     from icmplan.kinematics import drive_command, icm_to_twist
-    from icmplan.runfile import check_writable
 
     ts = _typestore()
     from rosbags.interfaces import (
@@ -409,7 +429,11 @@ def write_run_mcap(
         raise InputError(
             f"run: {run.n_wheels} wheels, but platform '{plat.name}' has {plat.n_wheels}"
         )
-    target = check_writable(path)
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(f"{target}: cannot write output: is a directory")
+    if not (target.parent if str(target.parent) else Path(".")).is_dir():
+        raise InputError(f"{target}: cannot write output: directory '{target.parent}' is missing")
     m = _Messages(ts)
     n, w = run.n, run.n_wheels
     dt = run.dt
@@ -544,8 +568,10 @@ def write_run_mcap(
             ],
         )  # fmt: skip
 
-    parent = target.parent
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=parent))
+    try:
+        tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    except OSError as exc:
+        raise InputError(f"{target}: cannot write output ({exc.strerror or exc})") from None
     try:
         bagdir = tmpdir / "bag"
         with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -647,8 +673,9 @@ def write_run_mcap(
         shutil.rmtree(tmpdir, ignore_errors=True)
 
 
-def load_run_mcap(path: str | Path) -> Run:
-    """Read a run written by :func:`write_run_mcap`: the same arrays, exactly, and its meta.
+def read_run_mcap(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays (exactly as written) and the meta of a run written by
+    :func:`write_run_mcap`; :func:`icmplan.runfile.load_run` makes the Run of them.
 
     Raises
     ------
@@ -656,8 +683,6 @@ def load_run_mcap(path: str | Path) -> Run:
         If the file cannot be read or holds no icmplan run (no ``/icmplan/meta`` and
         ``/icmplan/run`` topics of the expected form).
     """
-    from icmplan.runfile import Run
-
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such run file")
@@ -676,22 +701,19 @@ def load_run_mcap(path: str | Path) -> Run:
             np.asarray(reader.deserialize(raw, conn.msgtype).data, dtype=float)
             for conn, _, raw in reader.messages(connections=[conns[_RUN_TOPIC]])
         ]
-    layout = head["layout"]
+    layout = head.get("layout")
+    meta = head.get("meta")
+    if not isinstance(layout, list) or not isinstance(meta, dict):
+        raise InputError(f"{p}: '{_META_TOPIC}' lacks the run's layout or meta")
     width = sum(int(wd) for _, wd, _ in layout)
     rows = np.vstack(data) if data else np.zeros((0, width))
     if rows.shape[1] != width:
         raise InputError(f"{p}: '{_RUN_TOPIC}' rows have {rows.shape[1]} values, layout {width}")
-    kwargs: dict[str, Any] = {}
+    arrays: dict[str, np.ndarray] = {}
     col = 0
     for key, wd, tail in layout:
-        kwargs[key] = rows[:, col : col + wd].reshape(rows.shape[0], *tail)
+        arrays[key] = rows[:, col : col + wd].reshape(rows.shape[0], *tail)
         col += wd
     if head.get("steer_init") is not None:
-        kwargs["steer_init"] = np.asarray(head["steer_init"], dtype=float)
-    meta = head.get("meta")
-    if not isinstance(meta, dict):
-        raise InputError(f"{p}: run meta must be a JSON object")
-    try:
-        return Run(meta=meta, **kwargs)
-    except (InputError, TypeError) as exc:
-        raise InputError(f"{p}: {_one_line(exc)}") from None
+        arrays["steer_init"] = np.asarray(head["steer_init"], dtype=float)
+    return arrays, meta

@@ -431,9 +431,9 @@ class Platform:
         except tomllib.TOMLDecodeError as exc:
             raise InputError(f"{path}: malformed TOML: {exc}") from None
         if isinstance(data, dict) and "urdf" in data:  # geometry from a robot description
-            from icmplan.urdf import platform_from_toml_table
+            from icmplan.urdf import platform_table_from_toml
 
-            return platform_from_toml_table(data, path)
+            return cls.from_dict(platform_table_from_toml(data, path), where=str(path))
         return cls.from_dict(data, where=str(path))
 
     def to_dict(self) -> dict[str, Any]:
@@ -527,9 +527,9 @@ def load_platform(spec: str | Path | Platform | None, *, base_link: str | None =
         return PRESETS[key]()
     path = Path(key)
     if path.suffix.lower() in (".urdf", ".xacro"):
-        from icmplan.urdf import load_urdf_platform
+        from icmplan.urdf import platform_table
 
-        return load_urdf_platform(path, base_link=base_link)
+        return Platform.from_dict(platform_table(path, base_link=base_link), where=key)
     if path.suffix.lower() != ".toml" and not path.exists():
         raise InputError(
             f"--platform: '{key}' is neither a preset ({', '.join(PRESETS)}) nor a TOML file"

@@ -303,9 +303,15 @@ def load_run(path: str | Path) -> Run:
     """
     p = Path(path)
     if p.suffix.lower() == ".mcap":  # a run exported as a ROS 2 bag (icmplan.bag)
-        from icmplan.bag import load_run_mcap
+        from icmplan.bag import read_run_mcap
 
-        return load_run_mcap(p)
+        arrays, meta = read_run_mcap(p)
+        try:
+            return Run(meta=meta, **arrays)
+        except InputError as exc:
+            raise InputError(f"{p}: {exc}") from None
+        except TypeError as exc:  # an array key this version does not know
+            raise InputError(f"{p}: not a run of this icmplan ({exc})") from None
     try:
         npz = np.load(p, allow_pickle=False)
     except FileNotFoundError:

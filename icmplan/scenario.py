@@ -183,12 +183,19 @@ def load_scenario(
     ``topic`` and ``cmd_timeout`` apply to bags only, see :mod:`icmplan.bag`). Raises
     InputError naming file and key."""
     path = Path(path)
-    from icmplan.bag import is_bag  # no rosbags import until a bag is read
+    from icmplan.bag import bag_commands, is_bag  # rosbags is imported when a bag is read
 
     if is_bag(path):
-        from icmplan.bag import load_bag_scenario
-
-        return load_bag_scenario(path, topic=topic, cmd_timeout=cmd_timeout)
+        c = bag_commands(path, topic=topic, cmd_timeout=cmd_timeout)
+        return Scenario(
+            name=c.name,
+            description=c.description,
+            duration=c.duration,
+            times=c.times,
+            values=c.values,
+            interp="hold",
+            source=c.source,
+        )
     if topic is not None or cmd_timeout is not None:
         raise InputError(f"{path}: --topic and --cmd-timeout apply to ROS 2 bags only")
     if not path.is_file():

@@ -29,16 +29,21 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from icmplan.errors import InputError
-from icmplan.platform import Limits, Platform, Wheel
 
-__all__ = ["RAMP_TIME", "WheelJoints", "find_wheel_modules", "load_urdf_platform"]
+__all__ = [
+    "RAMP_TIME",
+    "WheelJoints",
+    "find_wheel_modules",
+    "platform_table",
+    "platform_table_from_toml",
+]
 
 #: Bare description: accelerations reach the velocity limit in this time, s (jerks in a tenth).
 RAMP_TIME = 0.5
@@ -58,7 +63,6 @@ _SUFFIXES = (
     "_joint",
 )
 _ROS_EXTRA = "pip install 'icmplan[ros]'"
-_LIMIT_KEYS = {f.name for f in fields(Limits)}
 
 
 @dataclass(frozen=True)
@@ -335,7 +339,7 @@ _OVERRIDE_KEYS = {"name", "steer_joint", "radius", "offset", "coupling", "steer_
 _TOML_KEYS = {"urdf", "base_link", "name", "d_max", "control_rate", "coupling", "limits", "wheels"}
 
 
-def build_platform(
+def build_table(
     robot: Any,
     where: str,
     *,
@@ -346,8 +350,9 @@ def build_platform(
     coupling: float = 0.0,
     control_rate: float = 50.0,
     d_max: float = 0.0,
-) -> Platform:
-    """A Platform from a loaded description plus overrides (the TOML's tables, see module doc)."""
+) -> dict[str, Any]:
+    """The platform table (SPEC §4, as :meth:`Platform.from_dict` takes it) of a loaded
+    description plus overrides (the TOML's tables, see module doc)."""
     base = choose_base_link(robot, base_link, where)
     modules, fixed = find_wheel_modules(robot, base, where)
     if not modules:
@@ -390,27 +395,23 @@ def build_platform(
                 f"to read the radius from (mesh only) and '{base}' is not a footprint frame on "
                 "the ground; give it in a platform TOML (urdf = ..., [[wheels]] radius = ...)"
             )
-        try:
-            built.append(
-                Wheel(
-                    n,
-                    m.x,
-                    m.y,
-                    radius=radius,
-                    offset=o.get("offset", m.offset),
-                    coupling=o.get("coupling", coupling),
-                    steer_joint=m.steer_joint,
-                    drive_joint=m.drive_joint,
-                    steer_zero=m.steer_zero,
-                    steer_neutral=o.get("steer_neutral", 0.0),
-                )
-            )
-        except InputError as exc:
-            raise InputError(f"{where}: {exc}") from None
+        if isinstance(radius, bool) or not isinstance(radius, int | float) or radius <= 0:
+            raise InputError(f"{where}: wheel '{n}': 'radius' must be positive, got {radius!r}")
+        built.append(
+            {
+                "name": n,
+                "x": m.x,
+                "y": m.y,
+                "radius": radius,
+                "offset": o.get("offset", m.offset),
+                "coupling": o.get("coupling", coupling),
+                "steer_joint": m.steer_joint,
+                "drive_joint": m.drive_joint,
+                "steer_zero": m.steer_zero,
+                "steer_neutral": o.get("steer_neutral", 0.0),
+            }
+        )
     lim = dict(limits or {})
-    for key in lim:
-        if key not in _LIMIT_KEYS:
-            raise InputError(f"{where}: [limits]: unknown key '{key}'")
     if "steer_rate" not in lim:
         rates = [m.steer_rate_limit for m in modules]
         if any(r is None for r in rates):
@@ -428,7 +429,7 @@ def build_platform(
                     f"{where}: wheel joint '{m.drive_joint}' has no <limit velocity>; give "
                     "[limits] drive_speed in a platform TOML"
                 )
-            speeds.append(m.drive_rate_limit * wheel.radius)
+            speeds.append(m.drive_rate_limit * float(wheel["radius"]))
         lim["drive_speed"] = min(speeds)
     for rate, acc, jerk in (
         ("steer_rate", "steer_accel", "steer_jerk"),
@@ -438,25 +439,25 @@ def build_platform(
             lim[acc] = float(lim[rate]) / RAMP_TIME
         if jerk not in lim and isinstance(lim[acc], int | float):
             lim[jerk] = float(lim[acc]) / (0.1 * RAMP_TIME)
-    try:
-        return Platform(
-            name=name if name is not None else str(robot.robot.name or Path(where).stem),
-            wheels=tuple(built),
-            limits=Limits(**lim),
-            d_max=d_max,
-            control_rate=control_rate,
-        )
-    except InputError as exc:
-        raise InputError(f"{where}: {exc}") from None
+    table: dict[str, Any] = {
+        "name": name if name is not None else str(robot.robot.name or Path(where).stem),
+        "control_rate": control_rate,
+        "limits": lim,
+        "wheels": built,
+    }
+    if d_max:
+        table["d_max"] = d_max
+    return table
 
 
-def load_urdf_platform(path: str | Path, *, base_link: str | None = None) -> Platform:
-    """A Platform from a ``.urdf`` or ``.xacro`` file alone (defaults as in the module doc)."""
+def platform_table(path: str | Path, *, base_link: str | None = None) -> dict[str, Any]:
+    """The platform table of a ``.urdf`` or ``.xacro`` file alone (defaults as in the module
+    doc); :func:`icmplan.platform.load_platform` builds the Platform from it."""
     p = Path(path)
-    return build_platform(_read_robot(p), str(p), base_link=base_link)
+    return build_table(_read_robot(p), str(p), base_link=base_link)
 
 
-def platform_from_toml_table(data: dict[str, Any], path: Path) -> Platform:
+def platform_table_from_toml(data: dict[str, Any], path: Path) -> dict[str, Any]:
     """A platform TOML with ``urdf = "robot.urdf"`` (relative to the TOML file)::
 
     urdf = "robot.urdf"          # or .xacro
@@ -494,7 +495,7 @@ def platform_from_toml_table(data: dict[str, Any], path: Path) -> Platform:
     if "d_max" in data and data["d_max"] <= 0:
         raise InputError(f"{where}: 'd_max' must be positive, got {data['d_max']!r}")
     robot = _read_robot(path.parent / urdf)
-    return build_platform(
+    return build_table(
         robot,
         where,
         base_link=data.get("base_link"),

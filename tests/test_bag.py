@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icmplan.bag import is_bag, load_bag_scenario, load_run_mcap, read_twists, write_run_mcap
+from icmplan.bag import is_bag, read_twists, write_run_mcap
 from icmplan.cli import main
 from icmplan.controllers import make_controller
 from icmplan.errors import InputError
@@ -152,7 +152,7 @@ def test_topic_option_and_other_topic(tmp_path):
 def test_bad_bags_one_line_exit_2_nothing_written(tmp_path, capsys, make, kw, match):
     bag = make(tmp_path / "bag")
     with pytest.raises(InputError, match=match):
-        load_bag_scenario(bag, **kw)
+        load_scenario(bag, **kw)
     out = tmp_path / "run.npz"
     argv = ["sim", str(bag), "--controller", "raw", "--out", str(out)]
     if "topic" in kw:
@@ -345,7 +345,7 @@ def test_sim_out_mcap_and_steering_zero_in_joint_positions(tmp_path):
     out = tmp_path / "run.mcap"
     argv = ["sim", "problems/slalom.toml", "--controller", "raw", "--platform", str(toml)]
     assert main([*argv, "--out", str(out), "--stamp", "now"]) == 0
-    run = load_run_mcap(out)
+    run = load_run(out)
     with AnyReader([out]) as reader:
         (conn,) = [c for c in reader.connections if c.topic == "/icmplan/wheel_setpoints"]
         msgs = [reader.deserialize(raw, conn.msgtype) for _, _, raw in reader.messages([conn])]

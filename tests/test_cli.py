@@ -95,8 +95,8 @@ def test_bad_platform_exits_2(tmp_path: Path) -> None:
     p.write_text('name = "x"\ncolour = "red"\n')
     r = icmplan("sim", short_toml(tmp_path), "--platform", p)
     assert r.returncode == 2 and "unknown key 'colour'" in r.stderr
-    r = icmplan("sim", short_toml(tmp_path), "--platform", "care-o-bot-4")
-    assert r.returncode == 2 and "care-o-bot-4" in r.stderr
+    r = icmplan("sim", short_toml(tmp_path), "--platform", "care-o-bot-9")
+    assert r.returncode == 2 and "care-o-bot-9" in r.stderr
 
 
 def test_existing_output_survives_a_failed_run(tmp_path: Path) -> None:
