@@ -63,16 +63,18 @@ def main() -> None:
             for stamped in (False, True):
                 bag = Path(tmp) / f"bag_{storage}_{int(stamped)}"
                 n = write_bag(bag, storage, args.minutes, args.rate, stamped)
-                times = []
+                times, cpu = [], []
                 for _ in range(args.repeats):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     sc = load_scenario(bag)
                     times.append(time.perf_counter() - t0)
+                    cpu.append(time.process_time() - c0)
                 kind = "TwistStamped" if stamped else "Twist"
                 print(
                     f"import {storage:7s} {kind:12s} {n} messages ({sc.duration:.0f} s): "
                     f"median {statistics.median(times):.3f} s over {args.repeats} "
-                    f"(min {min(times):.3f} s; goal < 2 s)"
+                    f"(min {min(times):.3f} s, CPU median {statistics.median(cpu):.3f} s; "
+                    "goal < 2 s)"
                 )
         if args.export:
             from icmplan.bag import write_run_mcap
