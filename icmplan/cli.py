@@ -112,6 +112,24 @@ def _scenario(args: argparse.Namespace) -> Any:
     return load_scenario(args.scenario, topic=args.topic, cmd_timeout=args.cmd_timeout)
 
 
+def _check_out(path: Path | None) -> None:
+    """An .mcap output needs the ros extra: say so before a long run, not after it."""
+    if path is not None and path.suffix.lower() == ".mcap":
+        from icmplan.bag import require_ros
+
+        require_ros("MCAP output")
+
+
+def _save_run(run: Any, path: Path, platform: Any, stamp: float) -> None:
+    """Write a run as NPZ, or as a ROS 2 bag when ``path`` ends in .mcap."""
+    if path.suffix.lower() == ".mcap":
+        from icmplan.bag import write_run_mcap
+
+        write_run_mcap(run, path, platform=platform, stamp=stamp)
+    else:
+        run.save(path)
+
+
 def _at_rest(scenario: Any, platform: Any) -> Any:
     """Start where the robot rests (``Wheel.steer_neutral``) unless the scenario says."""
     import dataclasses
@@ -196,7 +214,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_bag(plan)
     _add_platform(plan)
-    plan.add_argument("--out", type=Path, help="plan run file to write (.npz)")
+    plan.add_argument(
+        "--out", type=Path, help="plan run file to write (.npz, or .mcap: a ROS 2 bag)"
+    )
+    _add_stamp(plan)
     plan.add_argument("--json", type=Path, help="summary to write (.json)")
     plan.add_argument(
         "--figures", type=Path, help="directory for the figures (path, steering, drive)"
@@ -259,6 +280,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
     platform = _platform(args)
     scenario = load_scenario(args.scenario, topic=args.topic, cmd_timeout=args.cmd_timeout)
+    _check_out(args.out)
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
@@ -283,7 +305,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"icmplan: no plan: {result.message}", file=sys.stderr)
         return 1
     if args.out is not None:
-        result.run.save(args.out)
+        _save_run(result.run, args.out, platform, args.stamp)
     if figure_paths:
         from icmplan import plots
 
@@ -371,11 +393,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     platform = _platform(args)
     scenario = _at_rest(_scenario(args), platform)
-    mcap_out = args.out is not None and args.out.suffix.lower() == ".mcap"
-    if mcap_out:
-        from icmplan.bag import require_ros
-
-        require_ros("MCAP output")
+    _check_out(args.out)
     plan = None
     if args.reference is not None:
         from icmplan.runfile import load_run
@@ -421,12 +439,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     summary = summarize(run)
-    if mcap_out:
-        from icmplan.bag import write_run_mcap
-
-        write_run_mcap(run, args.out, platform=platform, stamp=args.stamp)
-    elif args.out is not None:
-        run.save(args.out)
+    if args.out is not None:
+        _save_run(run, args.out, platform, args.stamp)
     if args.json is not None:
         write_summary_json(summary, args.json)
     print(format_summary([(args.controller, summary)]))

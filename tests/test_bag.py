@@ -23,6 +23,9 @@ from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
+ROOT = Path(__file__).resolve().parent.parent
+SLALOM = str(ROOT / "problems" / "slalom.toml")
+
 TS = get_typestore(Stores.ROS2_HUMBLE)
 T0 = 1_700_000_000_123_456_789  # an epoch stamp, ns
 # Irregular times, ns after T0, with a gap (0.503 s -> 1.771 s) longer than the 0.5 s timeout.
@@ -183,7 +186,7 @@ def _nan_bag(path: Path) -> Path:
 
 
 def test_topic_flags_rejected_for_non_bags(capsys):
-    assert main(["sim", "problems/slalom.toml", "--controller", "raw", "--topic", "/x"]) == 2
+    assert main(["sim", SLALOM, "--controller", "raw", "--topic", "/x"]) == 2
     assert "apply to ROS 2 bags only" in capsys.readouterr().err
 
 
@@ -204,7 +207,7 @@ def test_cli_sim_and_compare_on_a_bag(tmp_path, capsys):
 
 # ------------------------------------------------------------------------------- MCAP out
 def _run(platform: Platform, controller: str = "pid", seconds: float = 2.0):
-    sc = load_scenario("problems/slalom.toml")
+    sc = load_scenario(SLALOM)
     _, cmd = sc.sample(platform.dt)
     n = round(seconds / platform.dt)
     return simulate(
@@ -343,7 +346,7 @@ def test_sim_out_mcap_and_steering_zero_in_joint_positions(tmp_path):
     toml = tmp_path / "turned.toml"
     toml.write_text(plat.to_toml())
     out = tmp_path / "run.mcap"
-    argv = ["sim", "problems/slalom.toml", "--controller", "raw", "--platform", str(toml)]
+    argv = ["sim", SLALOM, "--controller", "raw", "--platform", str(toml)]
     assert main([*argv, "--out", str(out), "--stamp", "now"]) == 0
     run = load_run(out)
     with AnyReader([out]) as reader:
@@ -432,5 +435,14 @@ def test_missing_rosbags_names_the_extra(tmp_path, monkeypatch, capsys):
     with pytest.raises(InputError, match=r"pip install 'icmplan\[ros\]'"):
         load_scenario(bag)
     out = tmp_path / "run.mcap"
-    assert main(["sim", "problems/slalom.toml", "--controller", "raw", "--out", str(out)]) == 2
+    assert main(["sim", SLALOM, "--controller", "raw", "--out", str(out)]) == 2
     assert "icmplan[ros]" in capsys.readouterr().err and not out.exists()
+
+
+def test_cli_plan_on_a_bag_writes_mcap(tmp_path, capsys):
+    bag = _write_bag(tmp_path / "bag", "sqlite3", stamped=True)
+    out = tmp_path / "plan.mcap"
+    assert main(["plan", str(bag), "--cmd-timeout", "0.4", "--out", str(out)]) == 0
+    plan = load_run(out)  # an MCAP file, not an NPZ under that name
+    assert plan.n == round((1.802 + 0.4) / 0.02) and plan.controller == "plan"
+    capsys.readouterr()

@@ -13,6 +13,9 @@ from icmplan.cli import main
 from icmplan.errors import InputError
 from icmplan.platform import Platform, load_platform
 
+ROOT = Path(__file__).resolve().parent.parent
+SLALOM = str(ROOT / "problems" / "slalom.toml")
+
 _urdf = pytest.mark.skipif(
     importlib.util.find_spec("yourdfpy") is None, reason="needs the ros extra (yourdfpy)"
 )
@@ -310,9 +313,7 @@ def test_bad_descriptions_one_line_exit_2(tmp_path, capsys, text, match):
     path = _write(tmp_path, text)
     with pytest.raises(InputError, match=match):
         load_platform(path)
-    assert (
-        main(["sim", "problems/slalom.toml", "--platform", str(path), "--controller", "raw"]) == 2
-    )
+    assert main(["sim", SLALOM, "--platform", str(path), "--controller", "raw"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("icmplan: error:") and "\n" not in err
 
@@ -375,7 +376,7 @@ def test_every_controller_runs_on_care_o_bot_4(name):
     from icmplan.smoothing import RuckigSmoother
 
     p = Platform.care_o_bot_4()
-    _, cmd = load_scenario("problems/slalom.toml").sample(p.dt)
+    _, cmd = load_scenario(SLALOM).sample(p.dt)
     run = simulate(
         p,
         cmd[:75],
@@ -420,17 +421,14 @@ def test_compare_on_care_o_bot_4_short(tmp_path, capsys):
 @pytest.mark.integration
 def test_plan_pose_task_on_care_o_bot_4(tmp_path, capsys):
     out = tmp_path / "plan.npz"
-    argv = ["plan", "problems/p2p_translate.toml", "--platform", "care-o-bot-4"]
+    argv = ["plan", str(ROOT / "problems" / "p2p_translate.toml"), "--platform", "care-o-bot-4"]
     assert main([*argv, "--out", str(out)]) == 0
 
 
 @pytest.mark.integration
 def test_compare_slalom_on_care_o_bot_4(tmp_path, capsys):
     out = tmp_path / "cmp"
-    assert (
-        main(["compare", "problems/slalom.toml", "--platform", "care-o-bot-4", "--out", str(out)])
-        == 0
-    )
+    assert main(["compare", SLALOM, "--platform", "care-o-bot-4", "--out", str(out)]) == 0
 
 
 def test_missing_extra_names_it(tmp_path, monkeypatch):
