@@ -283,10 +283,21 @@ class Platform:
         DPhiMax = 10 rad/s, DDPhiMax = 40 rad/s²; CanCtrl.ini [Drive] AccIncrS = 500000 ->
         25.6 rad/s² at the wheel (1.92 m/s²); [Thread] ThrUCarrCycleTimeS = 0.02 s;
         cob_undercarriage_ctrl max_trans_velocity 1.1 m/s, max_rot_velocity 1.8 rad/s.
+        Joint names {fl,bl,br,fr}_caster_rotation_joint and *_caster_r_wheel_joint:
+        ipa320/cob_driver@60debc8e cob_undercarriage_ctrl/ros/src/cob_undercarriage_ctrl.cpp.
         The jerk bounds are not in the public configuration: 400 rad/s³ and 20 m/s³ are ours.
         """
         wheels = tuple(
-            Wheel(name, x, y, radius=0.075, offset=0.022, coupling=0.5)
+            Wheel(
+                name,
+                x,
+                y,
+                radius=0.075,
+                offset=0.022,
+                coupling=0.5,
+                steer_joint=f"{name}_caster_rotation_joint",
+                drive_joint=f"{name}_caster_r_wheel_joint",
+            )
             for name, x, y in (
                 ("fl", 0.235, 0.185),
                 ("bl", -0.235, 0.185),
