@@ -6,6 +6,7 @@ Exit status 0 on success, 2 on bad input with a one-line message naming the file
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -86,9 +87,12 @@ def _stamp(text: str) -> float:
     if text == "now":
         return time.time()
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a time in seconds: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be 'now' or seconds since the epoch: {text!r}")
+    return value
 
 
 def _add_stamp(p: argparse.ArgumentParser) -> None:

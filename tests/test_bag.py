@@ -446,3 +446,12 @@ def test_cli_plan_on_a_bag_writes_mcap(tmp_path, capsys):
     plan = load_run(out)  # an MCAP file, not an NPZ under that name
     assert plan.n == round((1.802 + 0.4) / 0.02) and plan.controller == "plan"
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("stamp", ["nan", "-1", "yesterday"])
+def test_bad_stamp_is_refused_before_the_run(tmp_path, capsys, stamp):
+    out = tmp_path / "run.mcap"
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", SLALOM, "--controller", "raw", "--out", str(out), "--stamp", stamp])
+    assert exc.value.code == 2 and not out.exists()
+    assert "--stamp" in capsys.readouterr().err
