@@ -263,7 +263,8 @@ def check_writable(path: str | Path) -> Path:
 
 
 def load_run(path: str | Path) -> Run:
-    """Read a run file written by :meth:`Run.save` (or any NPZ with the SPEC §7 keys).
+    """Read a run file written by :meth:`Run.save` (or any NPZ with the SPEC §7 keys), or a
+    ``.mcap`` run written by :func:`icmplan.bag.write_run_mcap`.
 
     Raises
     ------
@@ -271,6 +272,16 @@ def load_run(path: str | Path) -> Run:
         If the file cannot be read, is not an NPZ, lacks a key or has a key of the wrong shape.
     """
     p = Path(path)
+    if p.suffix.lower() == ".mcap":  # a run exported as a ROS 2 bag (icmplan.bag)
+        from icmplan.bag import read_run_mcap
+
+        arrays, meta = read_run_mcap(p)
+        try:
+            return Run(meta=meta, **arrays)
+        except InputError as exc:
+            raise InputError(f"{p}: {exc}") from None
+        except TypeError as exc:  # an array key this version does not know
+            raise InputError(f"{p}: not a run of this icmplan ({exc})") from None
     try:
         npz = np.load(p, allow_pickle=False)
     except FileNotFoundError:

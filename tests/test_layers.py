@@ -42,12 +42,12 @@ ROOT = Path(__file__).resolve().parent.parent / PACKAGE
 #: the layers below it, never from one above. An entry covers a module and its submodules.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("errors", ("errors",)),
-    ("values", ("platform", "state", "kinematics", "checks", "fileio", "limits")),
+    ("values", ("platform", "state", "kinematics", "checks", "fileio", "limits", "bag", "urdf")),
     ("data", ("scenario", "runfile")),
     ("optimiser and smoother", ("ocp", "smoothing")),
     ("controllers", ("controllers",)),
     ("simulation and planning", ("sim", "planner")),
-    ("reports and adapters", ("report", "plots", "bench", "sweep", "bag", "urdf")),
+    ("reports and adapters", ("report", "plots", "bench", "sweep")),
     ("command line", ("cli",)),
 )
 
