@@ -1,0 +1,80 @@
+"""Geometry shared by the planner's parts: angle wrapping, ICM directions and the wheels that
+agree on them, great-circle interpolation, the pose targets of a task."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from icmplan.kinematics import wheel_setpoints
+from icmplan.platform import Platform
+from icmplan.scenario import PoseTask
+
+__all__ = [
+    "icm_of",
+    "icm_rows",
+    "pose_targets",
+    "slerp",
+    "wheel_direction",
+    "wheels_for",
+    "wrap",
+]
+
+
+def wrap(a: float) -> float:
+    return float((a + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+def icm_of(u: np.ndarray) -> np.ndarray:
+    """Unit-rho spherical ICM of a unit scaled-twist direction ``u``."""
+    return np.array([1.0, math.atan2(u[1], u[0]), math.asin(float(np.clip(u[2], -1.0, 1.0)))])
+
+
+def wheels_for(platform: Platform, u: np.ndarray, steer: np.ndarray) -> tuple[Any, Any]:
+    """Steering angles (branch nearest ``steer``) and speeds per unit rho for direction ``u``."""
+    s, f = wheel_setpoints(platform, icm_of(u), steer)
+    return np.asarray(s, float), np.asarray(f, float)
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: Any) -> np.ndarray:
+    t = np.asarray(t, float)
+    dot = float(np.clip(np.dot(a, b), -1.0, 1.0))
+    om = math.acos(dot)
+    if om < 1e-12:
+        out = np.outer(1 - t, a) + np.outer(t, b)
+    else:
+        out = (np.outer(np.sin((1 - t) * om), a) + np.outer(np.sin(t * om), b)) / math.sin(om)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def wheel_direction(platform: Platform, steer: Any) -> tuple[np.ndarray, float]:
+    """Unit scaled-twist direction that the steering angles agree on, and the disagreement.
+
+    The parallel condition ``ax·sin s − ay·cos s = 0`` of each wheel is linear in the direction
+    ``u`` (``ax = u_x − y·u_z/d_max``, ``ay = u_y + x·u_z/d_max``); the direction is the right
+    singular vector of the smallest singular value, which measures the disagreement (0: one ICM).
+    """
+    s = np.asarray(steer, float)
+    xy = platform.axes
+    sn, cs = np.sin(s), np.cos(s)
+    a = np.stack([sn, -cs, -(xy[:, 1] * sn + xy[:, 0] * cs) / platform.d_max], axis=1)
+    _, sv, vt = np.linalg.svd(a)
+    u = vt[-1] / np.linalg.norm(vt[-1])
+    resid = float(sv[-1]) if len(sv) == 3 else 0.0
+    return u, resid
+
+
+def icm_rows(rho: np.ndarray, u: np.ndarray) -> np.ndarray:
+    return np.stack([rho, np.arctan2(u[:, 1], u[:, 0]), np.arcsin(np.clip(u[:, 2], -1, 1))], 1)
+
+
+def pose_targets(task: PoseTask) -> list[np.ndarray]:
+    """Via poses and goal with headings unwrapped along the shorter turns from the start."""
+    out = []
+    h = float(task.start[2])
+    for pose in [*task.via, task.goal]:
+        h = h + wrap(float(pose[2]) - h)
+        out.append(np.array([float(pose[0]), float(pose[1]), h]))
+    return out

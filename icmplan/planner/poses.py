@@ -1,0 +1,488 @@
+"""Pose to pose in minimum time.
+
+The output grid stays the control period, so the limits are exactly the ones the modules see.
+The plan with ``N`` steps is one solve of :class:`~icmplan.planner.pose_nlp.PoseNLP`: node
+``N − 1`` pinned at rest (steering rates and speeds zero, by bounds), the goal asked for there
+and each via pose at its node, **elastically**: the pose may miss its target by a slack priced
+at :data:`~icmplan.planner.pose_nlp.SLACK_WEIGHT` per m, an exact penalty (zero miss whenever
+the target is reachable). So every solve has a solution, and an ``N`` that is too short shows
+as a converged solve that misses, instead of IPOPT's slow and unreliable proof of
+infeasibility. The nodes after ``N − 1`` are free (they settle at rest at zero cost); one build
+serves every ``N ≤ N_max``. The rest of the cost is the OCP's with small weights
+(:data:`~icmplan.planner.pose_nlp.POSE_WEIGHTS`): a regulariser.
+
+Feasibility is monotone in ``N`` (a plan can always wait at rest at the goal), so the minimum
+time is found by bisection on ``N`` (:func:`bisect_steps`). The upper end is the baseline
+(:func:`~icmplan.planner.baseline.baseline`), feasible by construction and checked; its length
+is ``N_max`` and it is the first warm start. Each further solve is warm-started from the best
+plan so far (or the closest approach of the last solve), retimed to the new ``N``. The lower
+end is 0.8 × a bound from the limits (the bang-bang time of the straight-line distance, the
+rotation at the command limit). A probe is feasible when its plan passes the independent check
+(:func:`~icmplan.planner.check.check_plan`), and infeasible when its solve converged with a
+miss; a solve that did not converge proves nothing and is retried once after a probe closer to
+the feasible end. The result is the shortest plan that passed the check, so it is never longer
+than the baseline (which is the plan itself when no shorter one is found:
+``info["source"] == "baseline"``).
+
+Via poses are met at nodes placed in proportion to the baseline's arrival times at them (the
+baseline is at rest at each via; the plan passes through them moving). Given that placement the
+plan is minimum time; a free placement would need a combinatorial search and is not done.
+Headings are angles: a goal or via heading is reached modulo 2·pi, by the shorter turn.
+
+Steering angles at the start: ``initial_steer`` None leaves them free (the optimiser chooses
+them; the run records them as ``steer_init``), a value fixes them. The OCP keeps every wheel on
+one ICM also at standstill, so given angles must agree on one ICM (a pure translation or
+rotation pattern does); otherwise :class:`~icmplan.errors.InputError`.
+
+Bad input: a pose inside an obstacle, via poses that coincide with the start, the goal or the
+preceding via (within 1 mm and 1 mrad: nothing to pass through, almost surely a mistake),
+non-finite poses, inconsistent given angles: :class:`~icmplan.errors.InputError`. A goal or
+via that no collision-free polyline reaches (enclosed by obstacles), or a ``max_duration``
+shorter than any plan found: ``success=False`` with the reason, and no run.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from icmplan.errors import InputError
+from icmplan.ocp import Weights
+from icmplan.planner.baseline import Baseline, Unreachable, baseline
+from icmplan.planner.check import GOAL_TOL_HEADING, GOAL_TOL_XY, check_plan
+from icmplan.planner.geometry import icm_rows, pose_targets, wrap
+from icmplan.planner.pose_nlp import POSE_WEIGHTS, SLACK_WEIGHT, PoseNLP, retime
+from icmplan.planner.profiles import bang_bang_steps
+from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
+from icmplan.platform import Platform
+from icmplan.runfile import Run
+from icmplan.scenario import PoseTask
+
+__all__ = ["bisect_steps", "plan_poses"]
+
+#: The pose NLP is rebuilt for the shortest feasible N once that is below this fraction of its
+#: nodes (a build costs about as much as a few dozen iterations of the longer NLP).
+REBUILD_FRACTION = 0.75
+REBUILD_MIN_NODES = 60
+
+Traj = Mapping[str, np.ndarray]
+
+
+def _validate_task(task: PoseTask) -> None:
+    poses = [("start", task.start), *[(f"via[{i}]", v) for i, v in enumerate(task.via)]]
+    poses.append(("goal", task.goal))
+    for label, pose in poses:
+        if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
+            raise InputError(f"poses.{label} must be 3 finite numbers (x, y, heading)")
+        for j, ob in enumerate(task.obstacles):
+            if float(ob.distance(np.array(pose[:2], float))) < task.clearance:
+                raise InputError(
+                    f"poses.{label} lies inside obstacles[{j}] (clearance {task.clearance:g} m)"
+                )
+    if not math.isfinite(task.clearance) or task.clearance < 0:
+        raise InputError("poses.clearance must be non-negative")
+
+    def same(a: Sequence[float], b: Sequence[float]) -> bool:
+        return bool(
+            math.hypot(a[0] - b[0], a[1] - b[1]) <= GOAL_TOL_XY
+            and abs(wrap(a[2] - b[2])) <= GOAL_TOL_HEADING
+        )
+
+    for i, v in enumerate(task.via):
+        prev = ("the start pose", task.start) if i == 0 else (f"via[{i - 1}]", task.via[i - 1])
+        if same(v, prev[1]):
+            raise InputError(f"poses.via[{i}] coincides with {prev[0]}: nothing to pass through")
+        if same(v, task.goal):
+            raise InputError(f"poses.via[{i}] coincides with the goal: nothing to pass through")
+
+
+def _lower_bound(platform: Platform, task: PoseTask, dt: float) -> int:
+    """Nodes below which no plan is expected (0.8 × simple bounds from the limits)."""
+    lim = platform.limits
+    pts = [np.asarray(task.start[:2])] + [np.asarray(t[:2]) for t in pose_targets(task)]
+    dist = sum(float(np.hypot(*(b - a))) for a, b in itertools.pairwise(pts))
+    speed = (
+        lim.drive_speed
+        if lim.max_translation is None
+        else min(lim.drive_speed, lim.max_translation)
+    )
+    nt = bang_bang_steps(dist, speed, lim.drive_accel, dt)
+    turn = abs(float(pose_targets(task)[-1][2] - task.start[2]))
+    wmax = lim.max_rotation if lim.max_rotation is not None else lim.drive_speed / platform.d_max
+    nr = int(turn / (wmax * dt))
+    return max(0, int(0.8 * max(nt, nr)) - 1)
+
+
+@dataclass(frozen=True)
+class PoseProblem:
+    """The fixed data of one pose task: what every solve of a search shares.
+
+    ``frac`` are the baseline's arrival fractions at the via poses (their nodes in a plan of
+    any length, :meth:`nodes_for`); ``steer_init`` the given start angles (None: free).
+    """
+
+    platform: Platform
+    task: PoseTask
+    targets: np.ndarray
+    frac: tuple[float, ...]
+    steer_init: np.ndarray | None
+    scenario: str
+    settings: Mapping[str, Any]
+    weights: Weights
+    options: Mapping[str, Any]
+    slack_weight: float
+
+    @property
+    def start(self) -> np.ndarray:
+        return np.asarray(self.task.start, float)
+
+    def nodes_for(self, steps: int) -> list[int]:
+        """Nodes of the via poses (in proportion to the baseline's) and of the goal."""
+        out: list[int] = []
+        frac = self.frac
+        for j, fr in enumerate(frac):
+            lo_k = out[-1] + 1 if out else 0
+            hi_k = steps - 2 - (len(frac) - 1 - j)
+            out.append(min(max(lo_k, round(fr * steps) - 1), hi_k))
+        return [*out, steps - 1]
+
+    def verify(self, traj: Traj, steps: int) -> tuple[Run, list[str], dict[str, Any]]:
+        """The run of the first ``steps`` nodes of ``traj`` and its independent check."""
+        run, err = plan_run(
+            self.platform,
+            traj["steer"][:steps],
+            traj["speed"][:steps],
+            icm_rows(traj["rho"][:steps], traj["u"][:steps]),
+            np.asarray(traj["s_init"], float),
+            cmd=None,
+            cmd_raw=None,
+            pose0=self.start,
+            scenario=self.scenario,
+            settings=dict(self.settings),
+            extra_meta={},
+        )
+        probs, vals = check_plan(
+            self.platform,
+            run,
+            task=self.task,
+            via_nodes=self.nodes_for(steps)[:-1],
+            execution_error=err,
+        )
+        return run, probs, vals
+
+    def build(self, n: int) -> PoseNLP:
+        return PoseNLP(
+            self.platform, n, self.task, self.steer_init is None, self.weights, self.options
+        )
+
+
+@dataclass
+class Search:
+    """State and outcome of a search for the fewest steps: the best plan found (steps,
+    trajectory, source), the largest N found infeasible, the per-solve log and the totals."""
+
+    best: tuple[int, Traj, str] | None
+    lo: int
+    log: list[dict[str, Any]] = field(default_factory=list)
+    solve_s: float = 0.0
+    build_s: float = 0.0
+    iterations: int = 0
+    solves: int = 0
+
+    def record(self, entry: dict[str, Any], elapsed: float, iterations: int) -> None:
+        self.solve_s += elapsed
+        self.iterations += iterations
+        self.solves += 1
+        self.log.append(entry)
+
+
+def probe(
+    prob: PoseProblem, nlp: PoseNLP, steps: int, ref: Traj, search: Search
+) -> tuple[bool, bool, dict[str, np.ndarray], dict[str, Any]]:
+    """One elastic solve with ``steps`` nodes warm-started from ``ref`` retimed; returns
+    (the plan passed the check, the solver converged, the trajectory, the log entry; the entry
+    is recorded in ``search``). The independent check decides, not the solver's status: a
+    solve stopped at its iteration limit a few microns short of the goal is a valid plan, a
+    "successful" one with a miss is not."""
+    nodes = prob.nodes_for(steps)
+    z0 = nlp.pack(retime(ref, steps, nlp.n), nodes, prob.targets)
+    ok, status, z, it, el = nlp.solve(
+        steps, nodes, prob.targets, z0, prob.start, prob.steer_init, prob.slack_weight
+    )
+    miss = nlp.slack(z)
+    entry: dict[str, Any] = {
+        "steps": steps,
+        "status": status,
+        "iterations": it,
+        "solve_s": el,
+        "miss": miss,
+    }
+    traj = nlp.unpack(z, steps)
+    good = False
+    if np.all(np.isfinite(z)) and miss <= GOAL_TOL_XY:
+        _, probs, _ = prob.verify(traj, steps)
+        entry["check"] = probs
+        good = not probs
+    search.record(entry, el, it)
+    return good, ok, traj, entry
+
+
+def bisect_steps(
+    prob: PoseProblem,
+    search: Search,
+    hi: int,
+    n_max: int,
+    ref: Traj,
+    progress: Progress | None = None,
+) -> Search:
+    """Bisection on the number of steps between ``search.lo`` (infeasible) and ``hi``
+    (feasible: ``search.best``, or ``n_max + 1`` when nothing is known), warm-started from
+    ``ref``. A probe is feasible when its plan passes the check, infeasible when the elastic
+    solve converged with a miss; a solve that did not converge proves nothing: the next probe
+    goes halfway to the feasible end (a closer warm start) and the undecided N is tried once
+    more later, then counted infeasible. Updates and returns ``search``."""
+    t_build = time.perf_counter()
+    nlp = prob.build(n_max)
+    search.build_s += time.perf_counter() - t_build
+    lo = search.lo
+    total = max(1, math.ceil(math.log2(max(hi - lo, 2))))
+    undecided: dict[int, int] = {}
+    pending: int | None = None
+    while hi - lo > 1:
+        if search.best is None:
+            mid = n_max
+        elif pending is not None:
+            mid, pending = pending, None
+        else:
+            mid = (lo + hi) // 2
+        good, ok, traj, entry = probe(prob, nlp, mid, ref, search)
+        if good:
+            entry["verdict"] = "feasible"
+            hi = mid
+            search.best = (mid, traj, "optimiser")
+            ref = traj
+            if hi < REBUILD_FRACTION * nlp.n and nlp.n - hi >= REBUILD_MIN_NODES:
+                # Every node costs in every iteration: drop the idle tail.
+                t_build = time.perf_counter()
+                nlp = prob.build(hi)
+                search.build_s += time.perf_counter() - t_build
+                entry["rebuilt"] = hi
+        elif ok or search.best is None:
+            entry["verdict"] = "infeasible"
+            lo = mid
+            if search.best is None:
+                break
+            if ok:  # the closest approach in mid steps: a fair guess for the next N too
+                ref = traj
+        else:
+            undecided[mid] = undecided.get(mid, 0) + 1
+            closer = (mid + hi) // 2
+            if undecided[mid] >= 2 or closer <= mid:
+                entry["verdict"] = "infeasible (solver did not converge twice)"
+                lo = mid
+            else:
+                entry["verdict"] = "undecided"
+                pending = closer
+        if progress is not None:
+            progress(min(search.solves, total), total)
+    search.lo = lo
+    return search
+
+
+def _baseline_traj(base: Baseline, start: np.ndarray, w: int) -> dict[str, np.ndarray]:
+    """The baseline as a trajectory (one row at rest when it is empty: already there)."""
+    if base.n == 0:
+        return {
+            "steer": base.steer_init[None],
+            "speed": np.zeros((1, w)),
+            "rho": np.zeros(1),
+            "u": np.array([[1.0, 0.0, 0.0]]),
+            "pose": start[None],
+            "s_init": base.steer_init,
+        }
+    return {
+        "steer": base.steer,
+        "speed": base.speed,
+        "rho": base.rho,
+        "u": base.direction,
+        "pose": base.pose,
+        "s_init": base.steer_init,
+    }
+
+
+def plan_poses(
+    platform: Platform,
+    task: PoseTask,
+    *,
+    initial_steer: Any = None,
+    scenario: str = "",
+    progress: Progress | None = None,
+    max_duration: float | None = None,
+    weights: Weights | None = None,
+    options: Mapping[str, Any] | None = None,
+    slack_weight: float = SLACK_WEIGHT,
+) -> PlanResult:
+    """Minimum-time motion from ``task.start`` through ``task.via`` to ``task.goal``, at rest at
+    both ends, within the wheel limits (see the module docstring for the formulation).
+
+    Parameters
+    ----------
+    platform : Platform
+    task : PoseTask
+        Poses ``(x, y, heading)``, m, m, rad, world frame; obstacles and clearance, m.
+    initial_steer : None, float or array_like (W,)
+        Steering angles at the start, rad; None = free (chosen by the planner).
+    scenario : str
+        Name recorded in the run's meta.
+    progress : callable(done, total), optional
+        Called after each solve with the solves done and the expected total.
+    max_duration : float, optional
+        Longest plan considered, s (default and at most: the baseline's duration).
+    weights : Weights, optional
+        Cost weights of the OCP (default :data:`POSE_WEIGHTS`).
+    options : mapping, optional
+        IPOPT options for the solves.
+    slack_weight : float
+        Price of missing a target, per m (heading × d_max), in the elastic solves.
+
+    Returns
+    -------
+    PlanResult
+        ``mode="pose"``, ``baseline_duration`` set; ``info["source"]`` says whether the plan
+        came from the optimiser or is the baseline itself.
+
+    Raises
+    ------
+    InputError
+        A pose inside an obstacle, non-finite poses, via poses coinciding with their neighbour
+        or the goal, initial angles that do not agree on one ICM, a non-positive max_duration.
+    """
+    _validate_task(task)
+    if max_duration is not None and not (math.isfinite(max_duration) and max_duration > 0):
+        raise InputError(f"max_duration must be positive, got {max_duration!r}")
+    dt = platform.dt
+    weights = weights or POSE_WEIGHTS
+    options = dict(options or {})
+    free = initial_steer is None
+    settings = {
+        "mode": "pose",
+        "max_duration": max_duration,
+        "weights": asdict(weights),
+        "options": options,
+        "slack_weight": slack_weight,
+        "initial_steer": "free" if free else "given",
+    }
+    try:
+        base = baseline(platform, task, initial_steer)
+    except Unreachable as exc:
+        return PlanResult(
+            success=False,
+            status=PlanStatus.UNREACHABLE,
+            message=str(exc),
+            mode="pose",
+            solve_time=0.0,
+            build_time=0.0,
+            iterations=0,
+            solves=0,
+            duration=0.0,
+            run=None,
+        )
+    n_base = max(base.n, 1)
+    prob = PoseProblem(
+        platform=platform,
+        task=task,
+        targets=np.array(pose_targets(task)),
+        frac=tuple((k + 1) / n_base for k in base.via_nodes),
+        steer_init=None if free else base.steer_init,
+        scenario=scenario,
+        settings=settings,
+        weights=weights,
+        options=options,
+        slack_weight=slack_weight,
+    )
+    base_traj = _baseline_traj(base, prob.start, platform.n_wheels)
+    _, probs_b, _ = prob.verify(base_traj, n_base)
+    if probs_b:  # a bug in the baseline, not bad input: say so loudly
+        raise RuntimeError(f"planner: the baseline fails its own check: {'; '.join(probs_b)}")
+    n_max = n_base
+    if max_duration is not None:
+        n_max = min(n_base, math.floor(max_duration / dt + 1e-9))
+    best = (n_base, base_traj, "baseline") if n_max == n_base else None
+    search = Search(best=best, lo=min(_lower_bound(platform, task, dt), n_max - 1))
+    hi = n_max if best is not None else n_max + 1
+    if n_max >= 2 and hi - search.lo > 1:
+        bisect_steps(prob, search, hi, n_max, base_traj, progress)
+    if progress is not None:
+        progress(1, 1)
+    return _pose_result(prob, base, search, max_duration)
+
+
+def _pose_result(
+    prob: PoseProblem, base: Baseline, search: Search, max_duration: float | None
+) -> PlanResult:
+    """The :class:`PlanResult` of a finished search (its best plan checked once more)."""
+    dt = prob.platform.dt
+    log = search.log
+    if search.best is None:
+        last = log[-1] if log else {"status": "none", "miss": math.nan}
+        return PlanResult(
+            success=False,
+            status=PlanStatus.INFEASIBLE,
+            message=f"no plan within max_duration={max_duration:g} s reaches the goal (closest "
+            f"miss {last['miss']:.3g} m, solver status {last['status']}; the baseline "
+            f"takes {base.duration:.3f} s)",
+            duration=0.0,
+            run=None,
+            info={"log": log},
+            mode="pose",
+            solve_time=search.solve_s,
+            build_time=search.build_s,
+            iterations=search.iterations,
+            solves=search.solves,
+            baseline_duration=base.duration,
+        )
+    steps, best_traj, source = search.best
+    run, probs, vals = prob.verify(best_traj, steps)
+    assert not probs
+    via_nodes = prob.nodes_for(steps)[:-1]
+    plan_meta = {
+        "mode": "pose",
+        "source": source,
+        "baseline_duration": base.duration,
+        "via_nodes": via_nodes,
+        "solves": log,
+        "obstacles": [{ob.kind: list(ob.values)} for ob in prob.task.obstacles],
+        "clearance": prob.task.clearance,
+        "goal": prob.targets[-1].tolist(),
+    }
+    run = Run(**{**run.arrays(), "meta": {**run.meta, "plan": plan_meta}})  # type: ignore[arg-type]
+    proven = "; one step less found infeasible" if search.lo == steps - 1 and log else ""
+    if source == "baseline":
+        msg = f"the baseline ({base.duration:.3f} s, {steps} steps) is the plan{proven}"
+    else:
+        msg = (
+            f"minimum time {steps * dt:.3f} s ({steps} steps; baseline {base.duration:.3f} s)"
+            f"{proven}"
+        )
+    info = {**vals, "source": source, "log": log, "via_nodes": via_nodes}
+    info["lower_bound"] = search.lo
+    return PlanResult(
+        success=True,
+        status=PlanStatus.OPTIMAL,
+        message=msg,
+        duration=steps * dt,
+        run=run,
+        info=info,
+        mode="pose",
+        solve_time=search.solve_s,
+        build_time=search.build_s,
+        iterations=search.iterations,
+        solves=search.solves,
+        baseline_duration=base.duration,
+    )

@@ -1,0 +1,286 @@
+"""Command tracking with the future known.
+
+The scenario's command, sampled on the control grid and clamped to the command limits as the
+simulator does, is the command profile of one :class:`~icmplan.ocp.OCP` over the whole scenario
+(horizon = number of steps), solved once from rest at the scenario's initial steering angles.
+The cost is the OCP's tracking term weighted so that it is the run's tracking error
+(:data:`TRACK_WEIGHTS`: absolute, not relative to the command; the wheel-motion terms tiny), so
+the plan minimises the metric it is judged by. The warm start is :meth:`OCP.guess_hold` (wheels
+held, a small rho along their ICM: nearly feasible, which IPOPT handles far better over a long
+horizon), then :meth:`OCP.guess_from_command` if that fails; a solution in which a wheel's
+speed changes sign (a swing of the wheel through pi: usually a poor local optimum) is solved
+again from the other seeds and the cheapest solution kept. Knowing the whole future, the plan
+starts turning the wheels before a change of command.
+
+Scenarios longer than ``window`` steps are solved in overlapping windows (receding horizon with
+a long lookahead): each window of ``window`` nodes keeps its first ``window − lookahead`` nodes
+and starts the next from the state there, warm-started from the shifted solution. One long
+solve over thousands of nodes is slower and no better (the problem is not convex: one long
+solve lands in poorer local optima more often; see ``notes/planner.md``). The kept part of a
+window looks ``lookahead`` steps ahead; that is not the one full-horizon optimum.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+
+from icmplan.errors import InputError
+from icmplan.kinematics import clamp_command
+from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.planner.check import check_plan
+from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
+from icmplan.platform import Platform
+from icmplan.runfile import count_flips
+from icmplan.state import WheelState
+
+__all__ = ["TRACK_FLOOR", "TRACK_WEIGHTS", "plan_commands"]
+
+#: Cost of command tracking. The OCP weights node k's error by ``track/(|t*_cmd,k|² +
+#: (floor·drive_speed)²)``; with floor 10 and track = floor² that is ``‖err‖²/drive_speed²``
+#: within 0.3 %, the run's tracking RMS (squared) it is judged by, and the wheel-motion terms are
+#: tiny regularisers. The MPC weights its error relative to the command and damps the steering
+#: more: right for a controller that does not know what comes after its horizon.
+TRACK_FLOOR = 10.0
+TRACK_WEIGHTS = Weights(
+    track=TRACK_FLOOR**2, steer_accel=1e-7, drive_accel=1e-7, steer_rate=1e-6, lateral=1e-6
+)
+
+#: IPOPT options of command tracking (offline: no time budget; cold starts).
+_TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+
+
+def _check_inputs(
+    platform: Platform, commands: Any, initial_steer: Any, window: int, lookahead: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The raw commands (n, 3) and the start angles (W,), validated."""
+    cmd_raw = np.asarray(commands, dtype=float)
+    if cmd_raw.ndim != 2 or cmd_raw.shape[1] != 3 or cmd_raw.shape[0] < 1:
+        raise InputError(f"plan: commands must have shape (n, 3), got {cmd_raw.shape}")
+    if not np.all(np.isfinite(cmd_raw)):
+        k = int(np.argmax(~np.all(np.isfinite(cmd_raw), axis=1)))
+        raise InputError(f"plan: command row {k} (t = {k * platform.dt:g} s) is not finite")
+    if window < 2 or not (0 <= lookahead < window):
+        raise InputError(
+            f"plan: need window ≥ 2 and 0 ≤ lookahead < window, got {window}, {lookahead}"
+        )
+    w = platform.n_wheels
+    steer0 = (
+        np.zeros(w)
+        if initial_steer is None
+        else np.broadcast_to(np.asarray(initial_steer, float), (w,)).copy()
+    )
+    if not np.all(np.isfinite(steer0)):
+        raise InputError("plan: initial_steer must be finite")
+    return cmd_raw, steer0
+
+
+def _solve_window(
+    ocp: OCP, state: WheelState, seg: np.ndarray, guess: Guess | None, keep: int
+) -> tuple[OCPResult, int, float, int]:
+    """The best solve of one window, the number of tries, their solve time (s) and their
+    iterations.
+
+    Warm start: the previous window shifted; else (and when that fails) the wheels held with a
+    small rho along their ICM, nearly feasible, which IPOPT handles far better over a long
+    horizon than the command-seeded guess; that one is the last resort. A wheel that reverses
+    within the ``keep`` nodes kept is the mark of a poor local optimum (the wheels swing
+    through pi): then the other seeds are tried too and the cheapest solution kept.
+    """
+    seeds = ["hold", "command"] if guess is None else ["shifted", "hold", "command"]
+    best: OCPResult | None = None
+    res: OCPResult | None = None
+    tries, solve_s, iters = 0, 0.0, 0
+    for seed in seeds:
+        if seed == "hold":
+            g = ocp.guess_hold(state, seg)
+        elif seed == "command":
+            g = ocp.guess_from_command(state, seg)
+        else:
+            assert guess is not None
+            g = guess
+        res = ocp.solve(state, seg, g)
+        tries += 1
+        solve_s += res.solve_ms / 1e3
+        iters += max(res.iterations, 0)
+        if res.success and (best is None or res.cost < best.cost):
+            best = res
+        if best is not None and not np.any(count_flips(best.speed[:keep])):
+            break
+    assert res is not None
+    return (best if best is not None else res), tries, solve_s, iters
+
+
+def plan_commands(
+    platform: Platform,
+    commands: Any,
+    *,
+    initial_steer: Any = None,
+    scenario: str = "",
+    progress: Progress | None = None,
+    window: int = 600,
+    lookahead: int = 250,
+    weights: Weights | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> PlanResult:
+    """Track a whole command profile with the future known (see the module docstring).
+
+    Parameters
+    ----------
+    commands : array_like, shape (n, 3)
+        Commanded twists ``(vx, vy, omega)`` at ``t = k·dt`` (robot frame), clamped to the
+        command limits as the simulator does; must be finite.
+    initial_steer : None, float or array_like (W,)
+        Steering angles at the start, rad (None: 0, SPEC §7).
+    window, lookahead : int
+        Scenarios of more than ``window`` steps are solved in windows of ``window`` nodes that
+        keep their first ``window − lookahead`` nodes.
+    weights, options
+        Cost weights (default :data:`TRACK_WEIGHTS`, with the OCP's ``track_floor`` =
+        :data:`TRACK_FLOOR`) and IPOPT options of the :class:`~icmplan.ocp.OCPSpec`.
+
+    Returns
+    -------
+    PlanResult
+        ``mode="track"``.
+    """
+    cmd_raw, steer0 = _check_inputs(platform, commands, initial_steer, window, lookahead)
+    n = cmd_raw.shape[0]
+    cmd, _ = clamp_command(platform, cmd_raw)
+    weights = weights or TRACK_WEIGHTS
+    options = dict(options or {})
+    horizon = min(n, window)
+    keep = horizon if n <= window else window - lookahead
+    n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
+    ocp = OCP(
+        OCPSpec(
+            platform,
+            horizon=horizon,
+            weights=weights,
+            options={**_TRACK_IPOPT, **options},
+            track_floor=TRACK_FLOOR,
+        )
+    )
+    state = WheelState.at_rest(platform, steer0)
+    chunks: list[tuple[OCPResult, int]] = []
+    guess: Guess | None = None
+    solve_s, iters, tries = 0.0, 0, 0
+    log: list[dict[str, Any]] = []
+    k0 = 0
+    totals: dict[str, Any] = {"mode": "track", "build_time": ocp.build_s}
+    while k0 < n:
+        seg = cmd[k0 : k0 + horizon]
+        if len(seg) < horizon:
+            seg = np.vstack([seg, np.repeat(seg[-1:], horizon - len(seg), 0)])
+        last = k0 + horizon >= n
+        m = n - k0 if last else keep
+        res, window_tries, el, it = _solve_window(ocp, state, seg, guess, m)
+        solve_s += el
+        iters += it
+        tries += window_tries
+        log.append(
+            {
+                "window": len(log),
+                "t0": k0 * platform.dt,
+                "status": res.status,
+                "iterations": res.iterations,
+                "solve_s": res.solve_ms / 1e3,
+                "tries": window_tries,
+            }
+        )
+        if progress is not None:
+            progress(len(log), n_windows)
+        if not res.success:
+            return PlanResult(
+                success=False,
+                status=PlanStatus.SOLVER_FAILED,
+                message=f"window {len(log)} of {n_windows} (t = {k0 * platform.dt:g} s): "
+                f"solver status {res.status}",
+                solve_time=solve_s,
+                iterations=iters,
+                solves=tries,
+                duration=0.0,
+                run=None,
+                info={"log": log},
+                **totals,
+            )
+        chunks.append((res, m))
+        if last:
+            break
+        i = m - 1
+        state = WheelState(
+            res.steer[i].copy(),
+            res.steer_rate[i].copy(),
+            res.speed[i].copy(),
+            res.speed_rate[i].copy(),
+        )
+        guess = ocp.shift(res.guess, m)
+        k0 += m
+    settings = {
+        "mode": "track",
+        "window": window,
+        "lookahead": lookahead,
+        "track_floor": TRACK_FLOOR,
+        "weights": asdict(weights),
+        "options": options,
+    }
+    totals.update(solve_time=solve_s, iterations=iters, solves=tries)
+    return _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
+
+
+def _track_result(
+    platform: Platform,
+    chunks: list[tuple[OCPResult, int]],
+    cmd: np.ndarray,
+    cmd_raw: np.ndarray,
+    steer0: np.ndarray,
+    scenario: str,
+    settings: dict[str, Any],
+    log: list[dict[str, Any]],
+    totals: dict[str, Any],
+) -> PlanResult:
+    """The run of the kept parts of the windows, checked, as a :class:`PlanResult`."""
+    n = cmd.shape[0]
+    steer = np.vstack([c.steer[:m] for c, m in chunks])
+    speed = np.vstack([c.speed[:m] for c, m in chunks])
+    icm = np.vstack([c.icm[:m] for c, m in chunks])
+    run, err = plan_run(
+        platform,
+        steer,
+        speed,
+        icm,
+        steer0,
+        cmd=cmd,
+        cmd_raw=cmd_raw,
+        pose0=np.zeros(3),
+        scenario=scenario,
+        settings=settings,
+        extra_meta={"plan": {"mode": "track", "windows": len(chunks), "solves": log}},
+    )
+    probs, vals = check_plan(platform, run, execution_error=err)
+    info = {**vals, "log": log, "windows": len(chunks)}
+    totals["info"] = info
+    if probs:
+        return PlanResult(
+            success=False,
+            status=PlanStatus.CHECK_FAILED,
+            message="; ".join(probs),
+            duration=0.0,
+            run=None,
+            **totals,
+        )
+    how = (
+        "one solve" if len(chunks) == 1 else f"{len(chunks)} windows of {settings['window']} steps"
+    )
+    return PlanResult(
+        success=True,
+        status=PlanStatus.OPTIMAL,
+        message=f"tracked {n} steps in {how}",
+        duration=n * platform.dt,
+        run=run,
+        **totals,
+    )
