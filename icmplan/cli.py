@@ -296,10 +296,14 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             check_writable(path)
     initial_steer = scenario.initial_steer
     preview = None
+    ref = None
     if plan is not None:  # the plan's twist is the command, previewed; start where it starts
-        commands = np.asarray(plan.twist)
+        from icmplan.planner import reference
+
+        ref = reference(plan)
+        commands = ref.commands
         preview = commands
-        initial_steer = tuple(float(a) for a in plan.initial_steer)
+        initial_steer = tuple(float(a) for a in ref.initial_steer)
     else:
         _, commands = scenario.sample(platform.dt)
     kw = {"solver": args.mpc_solver} if args.controller == "mpc" else {}
@@ -323,6 +327,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         )
     finally:
         progress.close()
+    if ref is not None:  # simulated from the origin: into the plan's world frame
+        run = ref.place(run)
     summary = summarize(run)
     if args.out is not None:
         run.save(args.out)
@@ -331,9 +337,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     print(format_summary([(args.controller, summary)]))
     if plan is not None:
         gap = np.asarray(run.pose[-1]) - np.asarray(plan.pose[-1])
+        dh = (float(gap[2]) + np.pi) % (2 * np.pi) - np.pi
         print(
             f"final pose vs plan: {1e3 * float(np.hypot(gap[0], gap[1])):.2f} mm, "
-            f"{1e3 * abs(float(gap[2])):.2f} mrad"
+            f"{1e3 * abs(dh):.2f} mrad"
         )
     return 0
 

@@ -266,6 +266,34 @@ def test_a_plan_file_is_a_reference_for_the_simulator(tmp_path: Path) -> None:
     assert run.n == res.run.n
 
 
+def test_sim_reference_starts_at_the_plans_start_pose(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Issue 14.8: `icmplan sim --reference` integrated the pose from the origin and compared
+    # it with the plan's world pose. A plan that starts away from the origin shows it.
+    from icmplan.cli import main
+
+    t = task((1.0, 2.15, 0.5), start=(1.0, 2.0, 0.5))
+    res = plan_poses(COB, t, initial_steer=None)
+    assert res.success and res.run is not None
+    res.run.save(tmp_path / "plan.npz")
+    toml = tmp_path / "task.toml"
+    toml.write_text("[poses]\nstart = [1.0, 2.0, 0.5]\ngoal = [1.0, 2.15, 0.5]\n")
+    out = tmp_path / "exec.npz"
+    argv = ["sim", str(toml), "--reference", str(tmp_path / "plan.npz"), "--no-smooth"]
+    assert main([*argv, "--out", str(out)]) == 0
+    run = load_run(out)
+    np.testing.assert_allclose(run.meta["start_pose"], t.start)
+    # The first step moves a few mm at most: the executed path starts at the plan's start ...
+    assert np.hypot(*(run.pose[0, :2] - np.asarray(t.start[:2]))) < 0.01
+    # ... and ends near the plan's end, in the same (world) frame (from the origin it would end
+    # 2.4 m away; the tolerance leaves room for the MPC's fallback steps on a busy machine).
+    assert np.hypot(*(run.pose[-1, :2] - res.run.pose[-1, :2])) < 0.1
+    assert abs(run.pose[-1, 2] - res.run.pose[-1, 2]) < 0.05
+    line = [ln for ln in capsys.readouterr().out.splitlines() if "final pose vs plan" in ln]
+    assert line and float(line[0].split(":")[1].split("mm")[0]) < 100.0
+
+
 def test_progress_is_reported() -> None:
     calls: list[tuple[int, int]] = []
     res = plan_poses(
