@@ -80,8 +80,10 @@ from icmplan.platform import Platform
 from icmplan.state import WheelState
 
 __all__ = [
+    "NLP",
     "OCP",
     "Guess",
+    "OCPLayout",
     "OCPResult",
     "OCPSpec",
     "Parametrisation",
@@ -405,6 +407,143 @@ class OCPResult:
         )
 
 
+def _frozen(a: Any) -> np.ndarray:
+    out = np.array(a)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class OCPLayout:
+    """Frozen description of an :class:`OCP`'s NLP: where every variable, row and parameter is.
+
+    Every index array holds positions in the decision vector ``x`` (length ``n_x``), one row
+    per node k = 0..N−1 (the setpoint sent at step k is node 0); arrays are read-only.
+
+    Attributes
+    ----------
+    horizon, n_wheels : int
+        N and W.
+    n_x, n_g, n_p : int
+        Lengths of the decision vector, the constraint vector and the parameter vector.
+    nu, nx, n_stage : int
+        Per stage: controls ``u_k``, state after the step ``x_{k+1}``, and their sum. The
+        decision vector is ``[u_0, x_1, u_1, x_2, …, u_{N−1}, x_N]``.
+    alpha, beta : ndarray (N, W)
+        Normalised steering and drive accelerations (``|·| ≤ 1``): the acceleration of node k
+        is ``limit·alpha``.
+    rho : ndarray (N,)
+        Signed magnitude of the scaled twist, m/s.
+    direction : ndarray (N, 3) or (N, 2)
+        Unit direction ``u`` of the scaled twist (``"unit"``), or ``(phi, theta)``.
+    slack : ndarray (N, 4W) or (N, 0)
+        Coordination slacks ``[par+, par−, speed+, speed−]`` (fixed at 0 unless soft).
+    steer, rate, speed : ndarray (N, W)
+        Steering angle, rad, its rate, rad/s, and contact-point speed, m/s, at node k.
+    steer_accel, drive_accel : ndarray (N, W) or (N, 0)
+        Steering and drive accelerations as states (only with ``OCPSpec.jerk``: the jerk
+        bounds are rows on their differences).
+    lbx, ubx, ubx_soft : ndarray (n_x,)
+        Bounds of ``x``; ``ubx_soft`` opens the slacks (a soft solve).
+    lbg, ubg : ndarray (n_g,)
+        Bounds of ``g`` (equal for equalities).
+    g_stage : tuple of slice
+        Rows of stage k (its dynamics first, then its path constraints), k = 0..N−1.
+    g_terminal : slice
+        Rows of the terminal condition (empty for ``terminal="none"``).
+    ng_stage : tuple of int
+        Path rows per stage k = 0..N (the last: terminal rows), without the dynamics rows
+        (the structure fatrop and HPIPM are given).
+    p_steer, p_rate, p_speed, p_steer_accel, p_drive_accel : slice
+        The measured wheel state in ``p``: angles, rates, speeds, and the current steering
+        and drive accelerations (used by the jerk rows).
+    p_cmd : slice
+        The command per node, scaled twist ``(vx, vy, omega·d_max)``, node after node
+        (``p[p_cmd].reshape(N, 3)``).
+    p_norm : slice
+        The tracking normaliser per node, 1/(m/s)².
+    """
+
+    horizon: int
+    n_wheels: int
+    n_x: int
+    n_g: int
+    n_p: int
+    nu: int
+    nx: int
+    n_stage: int
+    alpha: np.ndarray
+    beta: np.ndarray
+    rho: np.ndarray
+    direction: np.ndarray
+    slack: np.ndarray
+    steer: np.ndarray
+    rate: np.ndarray
+    speed: np.ndarray
+    steer_accel: np.ndarray
+    drive_accel: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    ubx_soft: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    g_stage: tuple[slice, ...]
+    g_terminal: slice
+    ng_stage: tuple[int, ...]
+    p_steer: slice
+    p_rate: slice
+    p_speed: slice
+    p_steer_accel: slice
+    p_drive_accel: slice
+    p_cmd: slice
+    p_norm: slice
+
+
+@dataclass(frozen=True, eq=False)
+class NLP:
+    """The symbolic NLP of an :class:`OCP` (CasADi SX), for a caller that extends it.
+
+    ``minimise f(x, p) subject to lbg ≤ g(x, p) ≤ ubg, lbx ≤ x ≤ ubx`` with the bounds and
+    indices of ``layout``. To extend it (the planner does), stack new variables after ``x``
+    and new rows after ``g``, evaluate the OCP's part at your own symbols with
+    :meth:`evaluate` (``p`` may be an expression, e.g. start angles that are decision
+    variables), concatenate the bounds, and build your own ``nlpsol``::
+
+        nlp = ocp.nlp()
+        z = ca.SX.sym("z", nlp.layout.n_x)
+        f, g = nlp.evaluate(z, p_expr)
+        solver = ca.nlpsol("mine", "ipopt", {"x": ca.vertcat(z, extra), "p": q,
+                                              "f": f + f_extra, "g": ca.vertcat(g, g_extra)})
+
+    Attributes
+    ----------
+    x, p : casadi.SX
+        Decision and parameter vectors (columns of length ``n_x`` and ``n_p``).
+    f : casadi.SX
+        The cost (scalar).
+    g : casadi.SX
+        The constraints (length ``n_g``).
+    layout : OCPLayout
+    """
+
+    x: Any
+    p: Any
+    f: Any
+    g: Any
+    layout: OCPLayout
+
+    def function(self) -> ca.Function:
+        """``(x, p) -> (f, g)`` as a CasADi Function."""
+        return ca.Function(
+            "icmplan_ocp_nlp", [self.x, self.p], [self.f, self.g], ["x", "p"], ["f", "g"]
+        )
+
+    def evaluate(self, x: Any, p: Any) -> tuple[Any, Any]:
+        """Cost and constraints at the (symbolic or numeric) ``x`` and ``p``."""
+        f, g = self.function()(x, p)
+        return f, g
+
+
 class OCP:
     """The NLP of an :class:`OCPSpec`, built once; :meth:`solve` per step.
 
@@ -447,10 +586,11 @@ class OCP:
         rr = p.radii * p.comp_factors  # m per steering rad: contact-point equivalent of comp
         offs = p.offsets
 
-        x0 = ca.SX.sym("x0", self.nx)
+        x0 = ca.SX.sym("x0", 3 * w)  # measured steer, rate, speed
+        acc0 = ca.SX.sym("acc0", 2 * w)  # measured steering and drive accelerations
         cmd = ca.SX.sym("cmd", 3, n)  # scaled command twist per node
         nrm = ca.SX.sym("nrm", n)  # tracking normaliser per node, 1/(m/s)²
-        params = ca.vertcat(x0, ca.vec(cmd), nrm)
+        params = ca.vertcat(x0, acc0, ca.vec(cmd), nrm)
 
         xs: list[Any] = []
         lbx: list[float] = []
@@ -554,13 +694,10 @@ class OCP:
         x = ca.vertcat(*xs)
         g = ca.vertcat(*gs) if gs else ca.SX(0, 1)
         nlp = {"x": x, "p": params, "f": cost, "g": g}
-        self._lbx = np.array(lbx)
-        self._ubx = np.array(ubx)
-        self._lbg = np.array(lbg)
-        self._ubg = np.array(ubg)
         self.n_x = x.numel()
         self.n_g = g.numel()
-        self._ng_first = self.nx + ng_stage[0]  # rows of stage 0: its dynamics, its path
+        self.layout = self._make_layout(lbx, ubx, lbg, ubg, ng_stage, params.numel())
+        self._nlp = NLP(x, params, cost, g, self.layout)
 
         opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False}
         if spec.solver == "ipopt":
@@ -627,15 +764,6 @@ class OCP:
                 self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
         else:
             self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
-        # Index arrays into the decision vector.
-        base = np.arange(n) * self.n_stage
-        self._i_alpha = base[:, None] + np.arange(w)
-        self._i_beta = base[:, None] + w + np.arange(w)
-        self._i_rho = base + 2 * w
-        self._i_dir = base[:, None] + 2 * w + 1 + np.arange(self.nd)
-        self._i_slack = base[:, None] + 2 * w + 1 + self.nd + np.arange(self.n_slack)
-        self._ubx_soft = self._ubx.copy()
-        self._ubx_soft[self._i_slack.ravel()] = 10.0  # above any violation (≲ 3)
         # Zero-copy calls through persistent arrays (Function.buffer): converting the eight
         # numpy inputs to DM and the outputs back took ~0.8 ms per call, a third of an RTI
         # step (notes/mpc.md).
@@ -652,24 +780,106 @@ class OCP:
             self._buf.set_arg(i, self._in[sv.name_in(i)].data)
         for i in range(sv.n_out()):
             self._buf.set_res(i, self._out[sv.name_out(i)].data)
-        self._in["lbx"][:] = self._lbx  # constant bounds: set once; ubx per solve (soft)
-        self._in["lbg"][:] = self._lbg
-        self._in["ubg"][:] = self._ubg
+        lay = self.layout
+        self._in["lbx"][:] = lay.lbx  # constant bounds: set once; ubx per solve (soft)
+        self._in["lbg"][:] = lay.lbg
+        self._in["ubg"][:] = lay.ubg
+
+    def _make_layout(
+        self,
+        lbx: list[float],
+        ubx: list[float],
+        lbg: list[float],
+        ubg: list[float],
+        ng_stage: list[int],
+        n_p: int,
+    ) -> OCPLayout:
+        w, n, nd, ns = self.n_wheels, self.horizon, self.nd, self.n_slack
+        base = np.arange(n) * self.n_stage
         xb = base + self.nu
-        self._i_s = xb[:, None] + np.arange(w)
-        self._i_r = xb[:, None] + w + np.arange(w)
-        self._i_v = xb[:, None] + 2 * w + np.arange(w)
+        n_acc = self.nx - 3 * w
+        ubx_soft = np.array(ubx, float)
+        i_slack = base[:, None] + 2 * w + 1 + nd + np.arange(ns)
+        ubx_soft[i_slack.ravel()] = 10.0  # above any violation (≲ 3)
+        rows: list[slice] = []
+        r0 = 0
+        for k in range(n):
+            r1 = r0 + self.nx + ng_stage[k]
+            rows.append(slice(r0, r1))
+            r0 = r1
+        nc = 3 * n
+        return OCPLayout(
+            horizon=n,
+            n_wheels=w,
+            n_x=self.n_x,
+            n_g=self.n_g,
+            n_p=n_p,
+            nu=self.nu,
+            nx=self.nx,
+            n_stage=self.n_stage,
+            alpha=_frozen(base[:, None] + np.arange(w)),
+            beta=_frozen(base[:, None] + w + np.arange(w)),
+            rho=_frozen(base + 2 * w),
+            direction=_frozen(base[:, None] + 2 * w + 1 + np.arange(nd)),
+            slack=_frozen(i_slack),
+            steer=_frozen(xb[:, None] + np.arange(w)),
+            rate=_frozen(xb[:, None] + w + np.arange(w)),
+            speed=_frozen(xb[:, None] + 2 * w + np.arange(w)),
+            steer_accel=_frozen(xb[:, None] + 3 * w + np.arange(n_acc // 2)),
+            drive_accel=_frozen(xb[:, None] + 3 * w + n_acc // 2 + np.arange(n_acc // 2)),
+            lbx=_frozen(np.array(lbx, float)),
+            ubx=_frozen(np.array(ubx, float)),
+            ubx_soft=_frozen(ubx_soft),
+            lbg=_frozen(np.array(lbg, float)),
+            ubg=_frozen(np.array(ubg, float)),
+            g_stage=tuple(rows),
+            g_terminal=slice(r0, self.n_g),
+            ng_stage=tuple(ng_stage),
+            p_steer=slice(0, w),
+            p_rate=slice(w, 2 * w),
+            p_speed=slice(2 * w, 3 * w),
+            p_steer_accel=slice(3 * w, 4 * w),
+            p_drive_accel=slice(4 * w, 5 * w),
+            p_cmd=slice(5 * w, 5 * w + nc),
+            p_norm=slice(5 * w + nc, 5 * w + nc + n),
+        )
+
+    # Old private names, read by planner.py until it switches to ``layout`` (issue 14.2):
+    # remove with that change.
+    _lbx = property(lambda self: self.layout.lbx)
+    _ubx = property(lambda self: self.layout.ubx)
+    _lbg = property(lambda self: self.layout.lbg)
+    _ubg = property(lambda self: self.layout.ubg)
+    _i_alpha = property(lambda self: self.layout.alpha)
+    _i_beta = property(lambda self: self.layout.beta)
+    _i_rho = property(lambda self: self.layout.rho)
+    _i_dir = property(lambda self: self.layout.direction)
+    _i_s = property(lambda self: self.layout.steer)
+    _i_r = property(lambda self: self.layout.rate)
+    _i_v = property(lambda self: self.layout.speed)
+
+    def nlp(self) -> NLP:
+        """The symbolic NLP (x, p, f, g) and its layout, for a caller that extends it and
+        builds its own solver (see :class:`NLP`)."""
+        return self._nlp
 
     # ------------------------------------------------------------------ guesses
-    def params(self, state: WheelState, commands: np.ndarray) -> np.ndarray:
-        """Parameter vector from the measured state and the command twists (N, 3)."""
+    def params(
+        self, state: WheelState, commands: np.ndarray, steer_accel: Any = None
+    ) -> np.ndarray:
+        """Parameter vector (``layout.p_*``) from the measured state, the command twists
+        (N, 3) and the wheels' current steering acceleration, rad/s² (W,; default 0; the
+        drive's is ``state.speed_rate``)."""
         c = np.asarray(commands, dtype=float).reshape(self.horizon, 3)
         cs = c.copy()
         cs[:, 2] *= self.spec.platform.d_max
-        x0 = np.concatenate([state.steer, state.steer_rate, state.speed])
+        w = self.n_wheels
+        acc = np.zeros(w) if steer_accel is None else np.asarray(steer_accel, float)
         floor = self.spec.track_floor * self.spec.platform.limits.drive_speed
         nrm = 1.0 / (np.sum(cs * cs, axis=1) + floor * floor)
-        return np.concatenate([x0, cs.reshape(-1), nrm])
+        return np.concatenate(
+            [state.steer, state.steer_rate, state.speed, acc, state.speed_rate, cs.reshape(-1), nrm]
+        )
 
     def guess_from_command(self, state: WheelState, commands: np.ndarray) -> Guess:
         """A cold-start guess: the wheels turned toward each node's command within the limits.
@@ -756,13 +966,13 @@ class OCP:
         accelerations from the previous (rate, speed), rho and the ICM direction."""
         lim, dt = self.spec.platform.limits, self.spec.step
         s_k, r_k, v_k = wheels
-        x[self._i_alpha[k]] = np.clip((r_k - prev[0]) / (lim.steer_accel * dt), -1, 1)
-        x[self._i_beta[k]] = np.clip((v_k - prev[1]) / (lim.drive_accel * dt), -1, 1)
-        x[self._i_rho[k]] = rho
-        x[self._i_dir[k]] = self._dir_vars(u)
-        x[self._i_s[k]] = s_k
-        x[self._i_r[k]] = r_k
-        x[self._i_v[k]] = v_k
+        x[self.layout.alpha[k]] = np.clip((r_k - prev[0]) / (lim.steer_accel * dt), -1, 1)
+        x[self.layout.beta[k]] = np.clip((v_k - prev[1]) / (lim.drive_accel * dt), -1, 1)
+        x[self.layout.rho[k]] = rho
+        x[self.layout.direction[k]] = self._dir_vars(u)
+        x[self.layout.steer[k]] = s_k
+        x[self.layout.rate[k]] = r_k
+        x[self.layout.speed[k]] = v_k
 
     def _dir_vars(self, u: np.ndarray) -> np.ndarray:
         if self.nd == 3:
@@ -799,16 +1009,16 @@ class OCP:
         lim = self.spec.platform.limits
         da = self.spec.step * lim.steer_accel
         for j in range(self.horizon - k, self.horizon):
-            r_prev = x[self._i_r[j - 1]] if j > 0 else x[self._i_r[j]]
-            s_prev = x[self._i_s[j - 1]] if j > 0 else x[self._i_s[j]]
+            r_prev = x[self.layout.rate[j - 1]] if j > 0 else x[self.layout.rate[j]]
+            s_prev = x[self.layout.steer[j - 1]] if j > 0 else x[self.layout.steer[j]]
             alpha = np.clip(-r_prev / da, -1.0, 1.0)
             r_j = r_prev + da * alpha
-            x[self._i_alpha[j]] = alpha
-            x[self._i_beta[j]] = 0.0
-            x[self._i_r[j]] = r_j
-            x[self._i_s[j]] = s_prev + self.spec.step * r_j
+            x[self.layout.alpha[j]] = alpha
+            x[self.layout.beta[j]] = 0.0
+            x[self.layout.rate[j]] = r_j
+            x[self.layout.steer[j]] = s_prev + self.spec.step * r_j
             if j > 0:
-                x[self._i_v[j]] = x[self._i_v[j - 1]]
+                x[self.layout.speed[j]] = x[self.layout.speed[j - 1]]
         lam_g = guess.lam_g
         if lam_g is not None and len(lam_g) != self.n_g:
             lam_g = None
@@ -816,7 +1026,7 @@ class OCP:
         return Guess(x, sh(guess.lam_x), lam_g_s)
 
     def _shift_g(self, lam: np.ndarray, k: int) -> np.ndarray:
-        per = (self.n_g - self._ng_terminal) // self.horizon
+        per = self.layout.g_stage[0].stop  # every stage has the same rows
         body = lam[: self.horizon * per]
         out = np.empty_like(lam)
         out[: (self.horizon - k) * per] = body[k * per :]
@@ -824,11 +1034,6 @@ class OCP:
             out[j * per : (j + 1) * per] = body[(self.horizon - 1) * per :]
         out[self.horizon * per :] = lam[self.horizon * per :]
         return out
-
-    @property
-    def _ng_terminal(self) -> int:
-        w = self.n_wheels
-        return {"none": 0, "steer_stop": w, "rest": 2 * w}[self.spec.terminal]
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -839,21 +1044,23 @@ class OCP:
         *,
         soft: bool = False,
         rti_steps: int | None = None,
+        steer_accel: Any = None,
     ) -> OCPResult:
         """Solve from the measured ``state`` for the command twists ``commands`` (N, 3).
 
         ``guess`` = None uses :meth:`guess_hold`. ``soft`` opens the coordination slacks
         (``OCPSpec.slip_penalty``) for a state whose wheels may agree on no ICM.
-        ``rti_steps`` overrides ``OCPSpec.rti_steps`` for this solve. The time budget is the
-        caller's: it measures ``solve_ms``.
+        ``rti_steps`` overrides ``OCPSpec.rti_steps`` for this solve. ``steer_accel`` is the
+        wheels' current steering acceleration (W,), rad/s² (default 0; the jerk rows start
+        from it). The time budget is the caller's: it measures ``solve_ms``.
         """
         if guess is None:
             guess = self.guess_hold(state, commands)
         t0 = time.perf_counter()
         a = self._in
         a["x0"][:] = guess.x
-        a["p"][:] = self.params(state, commands)
-        a["ubx"][:] = self._ubx_soft if soft and self.n_slack else self._ubx
+        a["p"][:] = self.params(state, commands, steer_accel)
+        a["ubx"][:] = self.layout.ubx_soft if soft and self.n_slack else self.layout.ubx
         a["lam_x0"][:] = 0.0 if guess.lam_x is None else guess.lam_x
         a["lam_g0"][:] = 0.0 if guess.lam_g is None else guess.lam_g
         steps = 0
@@ -905,7 +1112,7 @@ class OCP:
         if not self.n_slack:
             return 0.0
         w = self.n_wheels
-        sig = result.guess.x[self._i_slack[0]]
+        sig = result.guess.x[self.layout.slack[0]]
         # violation = slack+ − slack− (both are ~mu/penalty inside the barrier, not zero)
         return float(
             max(
@@ -917,10 +1124,9 @@ class OCP:
     def _rti_accept(self) -> tuple[bool, str]:
         """Real-time iteration: accept the one SQP step when node 0 (the setpoint sent) meets
         its constraints to ``RTI_TOL``; the rest of the plan only warm-starts the next step."""
-        g = self._out["g"][: self._ng_first]
-        viol = float(
-            np.max(np.maximum(self._lbg[: self._ng_first] - g, g - self._ubg[: self._ng_first]))
-        )
+        rows = self.layout.g_stage[0]  # stage 0: its dynamics and its path constraints
+        g = self._out["g"][rows]
+        viol = float(np.max(np.maximum(self.layout.lbg[rows] - g, g - self.layout.ubg[rows])))
         if np.isfinite(viol) and viol <= RTI_TOL:
             return True, "RTI_Accepted"
         return False, f"RTI_First_Node_Infeasible ({viol:.1e})"
@@ -940,15 +1146,15 @@ class OCP:
     ) -> OCPResult:
         p = self.spec.platform
         dt = self.spec.step
-        steer = xv[self._i_s]
-        rate = xv[self._i_r]
-        speed = xv[self._i_v]
+        steer = xv[self.layout.steer]
+        rate = xv[self.layout.rate]
+        speed = xv[self.layout.speed]
         prev_r = np.vstack([np.asarray(state.steer_rate, float)[None], rate[:-1]])
         prev_v = np.vstack([np.asarray(state.speed, float)[None], speed[:-1]])
         accel = (rate - prev_r) / dt
         vrate = (speed - prev_v) / dt
-        rho = xv[self._i_rho]
-        dv = xv[self._i_dir]
+        rho = xv[self.layout.rho]
+        dv = xv[self.layout.direction]
         if self.nd == 3:
             u = dv / np.maximum(np.linalg.norm(dv, axis=1, keepdims=True), 1e-300)
         else:

@@ -42,7 +42,7 @@ def test_feasible_command_is_tracked_exactly_with_no_active_constraint(cob: Plat
     lim = cob.limits
     assert np.max(np.abs(res.speed)) < 0.9 * lim.drive_speed
     assert res.guess.lam_x is not None
-    free = np.setdiff1d(np.arange(ocp.n_x), ocp._i_slack.ravel())  # slacks are fixed at 0
+    free = np.setdiff1d(np.arange(ocp.n_x), ocp.layout.slack.ravel())  # slacks are fixed at 0
     np.testing.assert_allclose(res.guess.lam_x[free], 0.0, atol=1e-6)
     assert res.cost == pytest.approx(0.0, abs=1e-10)
 
@@ -175,14 +175,14 @@ def test_shift_moves_stages_and_continues_the_last_with_the_dynamics(cob: Platfo
     # The new last stage obeys the dynamics from the one before it (no gap for the solver).
     dt, lim = cob.dt, cob.limits
     x = g.x
-    r_prev, s_prev = x[ocp._i_r[-2]], x[ocp._i_s[-2]]
-    r_new = r_prev + dt * lim.steer_accel * x[ocp._i_alpha[-1]]
-    np.testing.assert_allclose(x[ocp._i_r[-1]], r_new, atol=1e-12)
-    np.testing.assert_allclose(x[ocp._i_s[-1]], s_prev + dt * r_new, atol=1e-12)
-    np.testing.assert_array_equal(x[ocp._i_v[-1]], x[ocp._i_v[-2]])
-    assert np.all(np.abs(x[ocp._i_alpha[-1]]) <= 1.0)
+    r_prev, s_prev = x[ocp.layout.rate[-2]], x[ocp.layout.steer[-2]]
+    r_new = r_prev + dt * lim.steer_accel * x[ocp.layout.alpha[-1]]
+    np.testing.assert_allclose(x[ocp.layout.rate[-1]], r_new, atol=1e-12)
+    np.testing.assert_allclose(x[ocp.layout.steer[-1]], s_prev + dt * r_new, atol=1e-12)
+    np.testing.assert_array_equal(x[ocp.layout.speed[-1]], x[ocp.layout.speed[-2]])
+    assert np.all(np.abs(x[ocp.layout.alpha[-1]]) <= 1.0)
     # It brakes the steering: |rate| does not grow.
-    assert np.all(np.abs(x[ocp._i_r[-1]]) <= np.abs(r_prev) + 1e-15)
+    assert np.all(np.abs(x[ocp.layout.rate[-1]]) <= np.abs(r_prev) + 1e-15)
 
 
 def test_terminal_rest_for_the_planner(cob: Platform) -> None:
@@ -247,7 +247,7 @@ def test_soft_solve_restores_coordination_from_wheels_that_agree_on_no_icm(
     assert not hard.success
     res = ocp.solve(bad, cmds, soft=True)
     assert res.success, res.status
-    slack = res.guess.x[ocp._i_slack]
+    slack = res.guess.x[ocp.layout.slack]
     assert slack[0].max() > 0.1  # the first node cannot be coordinated within the limits
     assert slack[-4:].max() < 1e-8  # coordination restored within the horizon
     _, slip = estimate_twist(cob, res.steer[-4:], res.speed[-4:])
@@ -262,7 +262,7 @@ def test_soft_solve_restores_coordination_from_wheels_that_agree_on_no_icm(
     b = ocp.solve(state, cmds, soft=True)
     assert a.success and b.success
     np.testing.assert_allclose(b.steer, a.steer, atol=1e-6)
-    assert b.guess.x[ocp._i_slack].max() < 1e-8
+    assert b.guess.x[ocp.layout.slack].max() < 1e-8
 
 
 def test_rti_steps_converge_to_the_optimum_and_check_the_first_node(cob: Platform) -> None:
@@ -291,3 +291,52 @@ def test_rti_steps_converge_to_the_optimum_and_check_the_first_node(cob: Platfor
     far = Guess(np.zeros(rti.n_x))
     bad = rti.solve(state, cmds, far)
     assert not bad.success and bad.status.startswith("RTI_First_Node_Infeasible")
+
+
+def test_layout_describes_the_nlp(cob: Platform) -> None:
+    """The public layout: indices, bounds and parameter slices agree with the NLP and with a
+    solve; the symbolic NLP evaluates to the solver's cost and constraints."""
+    n = 6
+    ocp = OCP(OCPSpec(cob, horizon=n))
+    lay = ocp.layout
+    w = cob.n_wheels
+    assert lay.steer.shape == (n, w) and lay.rho.shape == (n,) and lay.direction.shape == (n, 3)
+    every = np.concatenate(
+        [
+            a.ravel()
+            for a in (
+                lay.alpha,
+                lay.beta,
+                lay.rho,
+                lay.direction,
+                lay.slack,
+                lay.steer,
+                lay.rate,
+                lay.speed,
+                lay.steer_accel,
+                lay.drive_accel,
+            )
+        ]
+    )
+    np.testing.assert_array_equal(np.sort(every), np.arange(lay.n_x))  # a partition of x
+    assert lay.lbx.shape == lay.ubx.shape == (lay.n_x,)
+    assert lay.lbg.shape == lay.ubg.shape == (lay.n_g,)
+    assert lay.g_stage[-1].stop == lay.g_terminal.start and lay.g_terminal.stop == lay.n_g
+    with pytest.raises(ValueError):
+        lay.lbx[0] = 0.0  # read-only
+    state = moving_state(cob, np.array([0.3, 0.1, 0.2]))
+    cmds = np.tile([0.3, 0.1, 0.2], (n, 1))
+    p = ocp.params(state, cmds, steer_accel=np.full(w, 0.5))
+    assert p.shape == (lay.n_p,)
+    np.testing.assert_array_equal(p[lay.p_steer], state.steer)
+    np.testing.assert_array_equal(p[lay.p_speed], state.speed)
+    np.testing.assert_array_equal(p[lay.p_steer_accel], 0.5)
+    np.testing.assert_allclose(p[lay.p_cmd].reshape(n, 3)[:, 2], 0.2 * cob.d_max)
+    res = ocp.solve(state, cmds)
+    assert res.success
+    np.testing.assert_array_equal(res.steer, res.guess.x[lay.steer])
+    np.testing.assert_array_equal(res.rho, res.guess.x[lay.rho])
+    f, g = ocp.nlp().evaluate(res.guess.x, ocp.params(state, cmds))
+    assert float(f) == pytest.approx(res.cost, abs=1e-12)
+    g = np.asarray(g).ravel()
+    assert np.all(g >= lay.lbg - 1e-8) and np.all(g <= lay.ubg + 1e-8)

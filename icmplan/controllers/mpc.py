@@ -343,7 +343,7 @@ class MPCController:
         if not np.any(moving):
             self._seed_stayed = False
             return g
-        rho = g.x[self.ocp._i_rho]
+        rho = g.x[self.ocp.layout.rho]
         if float(np.max(np.abs(rho))) < 1e-4 and (moving[0] or not self._seed_stayed):
             # From rest the cost has a saddle in the ICM direction: seed toward the command.
             # When only previewed motion is ahead and the seeded optimum stayed at rest, don't
