@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from icmplan.ocp import IPOPT_DEFAULTS, OCP, OCPSpec, Weights
+from icmplan.ocp import IPOPT_DEFAULTS, NLP, OCP, OCPLayout, OCPSpec, Weights
 from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
 from icmplan.state import WheelState
@@ -44,61 +43,30 @@ _PLAN_IPOPT: Mapping[str, Any] = {
 }
 
 
-@dataclass(frozen=True)
-class _Layout:
-    """Bounds and variable indices of an OCP's NLP (see :class:`icmplan.ocp.OCP`)."""
-
-    lbx: np.ndarray
-    ubx: np.ndarray
-    lbg: np.ndarray
-    ubg: np.ndarray
-    i_alpha: np.ndarray
-    i_beta: np.ndarray
-    i_rho: np.ndarray
-    i_dir: np.ndarray
-    i_s: np.ndarray
-    i_r: np.ndarray
-    i_v: np.ndarray
-
-
-def _layout(ocp: OCP) -> _Layout:
-    # ocp.py has no public accessor for its NLP's bounds and index arrays yet (a hook has been
-    # asked for: OCP.bounds() and OCP.index); read them here, in this one place only.
-    o: Any = ocp
-    lay = _Layout(
-        np.array(o._lbx, float),
-        np.array(o._ubx, float),
-        np.array(o._lbg, float),
-        np.array(o._ubg, float),
-        np.asarray(o._i_alpha),
-        np.asarray(o._i_beta),
-        np.asarray(o._i_rho),
-        np.asarray(o._i_dir),
-        np.asarray(o._i_s),
-        np.asarray(o._i_r),
-        np.asarray(o._i_v),
-    )
-    if lay.lbx.shape != (ocp.n_x,) or lay.lbg.shape != (ocp.n_g,) or lay.i_dir.shape[1] != 3:
-        raise RuntimeError("planner: the OCP's layout is not the one the planner expects")
-    return lay
-
-
 def _ocp_params(ocp: OCP, steer: Any) -> Any:
-    """The OCP's parameter vector for a start at rest at the (symbolic) angles ``steer`` and a
-    zero command, via :meth:`OCP.params`: the positions of the angles are found by changing
-    them, so this does not depend on the layout of the parameter vector."""
+    """The OCP's parameter vector (``layout.p_*``) for a start at rest at the (symbolic) angles
+    ``steer`` and a zero command."""
     w = ocp.n_wheels
     zero = np.zeros((ocp.horizon, 3))
     p0 = ocp.params(WheelState.at_rest(ocp.spec.platform, np.zeros(w)), zero)
-    probe = 1.0 + np.arange(w)
-    p1 = ocp.params(WheelState.at_rest(ocp.spec.platform, probe), zero)
-    idx = np.flatnonzero(p1 != p0)
-    if len(idx) != w or not np.allclose(p1[idx], probe):
-        raise RuntimeError("planner: cannot find the start angles in the OCP's parameters")
     out = ca.SX(ca.DM(p0))
-    for i, j in enumerate(idx):
-        out[int(j)] = steer[i]
+    out[ocp.layout.p_steer] = steer
     return out
+
+
+def _time_scale(lay: OCPLayout) -> np.ndarray:
+    """Per entry of the OCP's decision vector, the power of ``c`` that maps a plan with step
+    ``c·dt`` onto the OCP's grid of step ``dt`` (same angles and path, faster): normalised
+    accelerations ``c²``, rates, speeds and rho ``c``, angles and directions 1."""
+    pw = np.zeros(lay.n_x)
+    pw[lay.alpha.ravel()] = 2.0
+    pw[lay.beta.ravel()] = 2.0
+    pw[lay.rho.ravel()] = 1.0
+    pw[lay.rate.ravel()] = 1.0
+    pw[lay.speed.ravel()] = 1.0
+    if lay.steer_accel.size or lay.drive_accel.size:
+        raise RuntimeError("planner: free time is not formulated for the OCP's jerk states")
+    return pw
 
 
 def _pose_series(a: Any) -> tuple[Any, Any]:
@@ -110,14 +78,14 @@ def _pose_series(a: Any) -> tuple[Any, Any]:
     return sa, ca_
 
 
-def _pose_rows(x: Any, lay: _Layout, q: Any, start: Any, d_max: float, dt: float) -> Any:
+def _pose_rows(x: Any, lay: OCPLayout, q: Any, start: Any, d_max: float, dt: float) -> Any:
     """Equalities ``pose_k = pose_{k−1} ⊕ exp(twist_k·dt)`` (``pose_{−1}`` = ``start``) of the
     OCP's variables ``x`` and the poses ``q`` (3, n): x rows, then y, then heading."""
     n = q.shape[1]
-    rho = x[lay.i_rho.tolist()]
-    u0 = x[lay.i_dir[:, 0].tolist()]
-    u1 = x[lay.i_dir[:, 1].tolist()]
-    u2 = x[lay.i_dir[:, 2].tolist()]
+    rho = x[lay.rho.tolist()]
+    u0 = x[lay.direction[:, 0].tolist()]
+    u1 = x[lay.direction[:, 1].tolist()]
+    u2 = x[lay.direction[:, 2].tolist()]
     vx, vy, om = rho * u0, rho * u1, rho * u2 / d_max
     a = om * dt
     sa, cb = _pose_series(a)
@@ -151,17 +119,27 @@ def _obstacle_rows(qx: Any, qy: Any, task: PoseTask) -> list[Any]:
 
 class PoseNLP:
     """The OCP over ``n`` nodes extended with world poses, obstacles, elastic pose targets and
-    free start angles.
+    free start angles; with ``free_time``, also a free step length.
 
     Decision vector ``z = [x_ocp; vec(pose) (3 per node); e⁺; e⁻ (3 per target); s_init (W, if
-    free)]``; parameters ``[start pose (3); per target: pose (3) and a one-hot node selector
-    (n); slack weight; s_init (W, if given)]``. The targets are the via poses and the goal; each
-    is met at its selected node up to the slack ``e⁺ − e⁻ ≥ 0``, priced at ``slack_weight`` per
-    m (heading × d_max): an exact penalty, so a plan that can reach its targets has zero slack
-    and one that cannot gets as close as it can, and the solve converges either way instead of
-    IPOPT's slow proof of infeasibility. The plan with ``N ≤ n`` steps selects node ``N − 1``
-    for the goal and pins it at rest by bounds (steering rates and speeds zero); the nodes after
-    it are left free (they settle at rest at zero cost). One build serves the whole search.
+    free); c (if free_time)]``; parameters ``[start pose (3); per target: pose (3) and a
+    one-hot node selector (n); slack weight; s_init (W, if given)]``. The targets are the via
+    poses and the goal; each is met at its selected node up to the slack ``e⁺ − e⁻ ≥ 0``,
+    priced at ``slack_weight`` per m (heading × d_max): an exact penalty, so a plan that can
+    reach its targets has zero slack and one that cannot gets as close as it can, and the solve
+    converges either way instead of IPOPT's slow proof of infeasibility. The plan with
+    ``N ≤ n`` steps selects node ``N − 1`` for the goal and pins it at rest by bounds (steering
+    rates and speeds zero); the nodes after it are left free (they settle at rest at zero
+    cost). One build serves the whole search.
+
+    **Free time** (``free_time=True``): the step is ``c·dt`` with ``c`` a decision variable in
+    ``c_bounds``, the goal at the last node, and the cost adds ``time_weight`` per second of
+    plan. ``x_ocp`` then holds the *physical* values at step ``c·dt``, within the OCP's bounds
+    and inequality rows as they are; the OCP's equalities (dynamics with its fixed ``dt``,
+    coordination) and the pose integration see them mapped onto the grid of step ``dt``
+    (:func:`_time_scale`: rates and speeds × c, normalised accelerations × c²), which is the
+    same motion on the same path, ``c`` times faster. Exact for every ``c``: no approximation
+    of the limits.
     """
 
     def __init__(
@@ -172,20 +150,25 @@ class PoseNLP:
         free_start: bool,
         weights: Weights,
         options: Mapping[str, Any],
+        *,
+        free_time: bool = False,
+        c_bounds: tuple[float, float] = (0.5, 4.0),
+        time_weight: float = 10.0,
     ) -> None:
         t0 = time.perf_counter()
         self.platform = p = platform
         self.n = n
         self.free_start = free_start
+        self.free_time = free_time
         self.n_targets = m = len(task.via) + 1
         w = p.n_wheels
-        dt = p.dt
         self.s_given = np.zeros(w)
         self.ocp = OCP(
             OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0)
         )
-        lay = self.lay = _layout(self.ocp)
-        x = ca.SX.sym("x", self.ocp.n_x)
+        lay = self.lay = self.ocp.layout
+        ocp_nlp = self.ocp.nlp()
+        x = ca.SX.sym("x", lay.n_x)
         q = ca.SX.sym("pose", 3, n)
         ep = ca.SX.sym("e_plus", 3, m)
         em = ca.SX.sym("e_minus", 3, m)
@@ -194,14 +177,22 @@ class PoseNLP:
         sel = ca.SX.sym("select", n, m)
         wslack = ca.SX.sym("slack_weight")
         s_init = ca.SX.sym("s_init", w)
-        f_ocp, g_ocp = self.ocp.solver.oracle()(x, _ocp_params(self.ocp, s_init))
-        g_pose = _pose_rows(x, lay, q, start, p.d_max, dt)
-        qx, qy = q[0, :].T, q[1, :].T
-        g_obs = _obstacle_rows(qx, qy, task)
+        c = ca.SX.sym("c", 1 if free_time else 0)
+        p_ocp = _ocp_params(self.ocp, s_init)
+        if free_time:
+            f_ocp, g_ocp, lbg_ocp, ubg_ocp = self._free_time_ocp(ocp_nlp, x, c, p_ocp)
+            x_grid = x * c ** ca.DM(_time_scale(lay))
+            f_ocp = f_ocp + time_weight * n * p.dt * c
+        else:
+            f_ocp, g_ocp = ocp_nlp.evaluate(x, p_ocp)
+            lbg_ocp, ubg_ocp = lay.lbg, lay.ubg
+            x_grid = x
+        g_pose = _pose_rows(x_grid, lay, q, start, p.d_max, p.dt)
+        g_obs = _obstacle_rows(q[0, :].T, q[1, :].T, task)
         g_pin = ca.vec(ca.mtimes(q, sel) - tgt - ep + em)
         scale = ca.DM([1.0, 1.0, p.d_max])
         f = f_ocp + wslack * ca.sum1(ca.mtimes(ca.diag(scale), ca.vec(ca.sum2(ep + em))))
-        parts = [x, ca.vec(q), ca.vec(ep), ca.vec(em)] + ([s_init] if free_start else [])
+        parts = [x, ca.vec(q), ca.vec(ep), ca.vec(em)] + ([s_init] if free_start else []) + [c]
         z = ca.vertcat(*parts)
         par = [start, ca.vec(tgt), ca.vec(sel), wslack] + ([] if free_start else [s_init])
         g = ca.vertcat(g_ocp, g_pose, *g_obs, g_pin)
@@ -213,66 +204,99 @@ class PoseNLP:
             nlp,
             {"print_time": False, "error_on_fail": False, "ipopt": ipopt},
         )
-        nx = self.ocp.n_x
+        nx = lay.n_x
         self.i_q = nx + np.arange(3 * n).reshape(n, 3)
         self.i_ep = nx + 3 * n + np.arange(3 * m).reshape(m, 3)
         self.i_em = self.i_ep + 3 * m
         base = nx + 3 * n + 6 * m
         self.i_s0 = base + np.arange(w) if free_start else np.zeros(0, int)
+        self.i_c = base + len(self.i_s0) + np.arange(c.numel())
         self.n_z = z.numel()
         n_s0 = len(self.i_s0)
+        n_c = c.numel()
         self.lbz = np.concatenate(
             [lay.lbx, np.full(3 * n, -np.inf), np.zeros(6 * m), np.full(n_s0, -1e4)]
+            + [np.full(n_c, c_bounds[0])]  # noqa: RUF005 (the layout of z, part by part)
         )
         self.ubz = np.concatenate(
             [lay.ubx, np.full(3 * n, np.inf), np.full(6 * m, np.inf), np.full(n_s0, 1e4)]
+            + [np.full(n_c, c_bounds[1])]  # noqa: RUF005
         )
         n_obs = sum(int(gi.numel()) for gi in g_obs)
-        self.lbg = np.concatenate([lay.lbg, np.zeros(3 * n), np.zeros(n_obs), np.zeros(3 * m)])
+        self.lbg = np.concatenate([lbg_ocp, np.zeros(3 * n), np.zeros(n_obs), np.zeros(3 * m)])
         self.ubg = np.concatenate(
-            [lay.ubg, np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
+            [ubg_ocp, np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
         )
         self.build_s = time.perf_counter() - t0
 
+    def _free_time_ocp(
+        self, ocp_nlp: NLP, x: Any, c: Any, p_ocp: Any
+    ) -> tuple[Any, Any, np.ndarray, np.ndarray]:
+        """Cost, rows and row bounds of the OCP for physical values ``x`` at step ``c·dt``: its
+        equality rows (dynamics, coordination) evaluated on the grid of step ``dt``
+        (:func:`_time_scale`), its inequality rows (drive motor, command limits: algebraic in
+        one node's physical values) and its cost at the physical values."""
+        lay = self.lay
+        eq = np.flatnonzero(lay.lbg == lay.ubg)
+        ineq = np.flatnonzero(lay.lbg != lay.ubg)
+        f_phys, g_phys = ocp_nlp.evaluate(x, p_ocp)
+        _, g_grid = ocp_nlp.evaluate(x * c ** ca.DM(_time_scale(lay)), p_ocp)
+        g = ca.vertcat(g_grid[eq.tolist()], g_phys[ineq.tolist()])
+        lbg = np.concatenate([lay.lbg[eq], lay.lbg[ineq]])
+        ubg = np.concatenate([lay.ubg[eq], lay.ubg[ineq]])
+        return f_phys, g, lbg, ubg
+
     def pack(
-        self, traj: Mapping[str, np.ndarray], nodes: Sequence[int], targets: np.ndarray
+        self,
+        traj: Mapping[str, np.ndarray],
+        nodes: Sequence[int],
+        targets: np.ndarray,
+        c: float = 1.0,
     ) -> Any:
-        """Decision vector of a trajectory over all ``n`` nodes (rates from finite differences;
-        slacks from its misses of the targets at ``nodes``)."""
-        p, dt, lay = self.platform, self.platform.dt, self.lay
+        """Decision vector of a trajectory over all ``n`` nodes at step ``c·dt`` (rates from
+        finite differences; slacks from its misses of the targets at ``nodes``)."""
+        p, lay = self.platform, self.lay
+        dt = p.dt * c
         lim = p.limits
         s_init = np.asarray(traj["s_init"], float)
         steer, speed = traj["steer"], traj["speed"]
         z = np.zeros(self.n_z)
         rate = np.diff(np.vstack([s_init[None], steer]), axis=0) / dt
         zero = np.zeros((1, p.n_wheels))
-        z[lay.i_alpha] = np.diff(np.vstack([zero, rate]), axis=0) / (dt * lim.steer_accel)
-        z[lay.i_beta] = np.diff(np.vstack([zero, speed]), axis=0) / (dt * lim.drive_accel)
-        z[lay.i_rho] = traj["rho"]
-        z[lay.i_dir] = traj["u"]
-        z[lay.i_s] = steer
-        z[lay.i_r] = rate
-        z[lay.i_v] = speed
+        z[lay.alpha] = np.diff(np.vstack([zero, rate]), axis=0) / (dt * lim.steer_accel)
+        z[lay.beta] = np.diff(np.vstack([zero, speed]), axis=0) / (dt * lim.drive_accel)
+        z[lay.rho] = traj["rho"]
+        z[lay.direction] = traj["u"]
+        z[lay.steer] = steer
+        z[lay.rate] = rate
+        z[lay.speed] = speed
         z[self.i_q] = traj["pose"]
         miss = traj["pose"][list(nodes)] - targets
         z[self.i_ep] = np.maximum(miss, 0.0) + 1e-6
         z[self.i_em] = np.maximum(-miss, 0.0) + 1e-6
         if self.free_start:
             z[self.i_s0] = s_init
+        z[self.i_c] = c
         return z
 
     def unpack(self, z: np.ndarray, steps: int) -> dict[str, np.ndarray]:
+        """The first ``steps`` nodes of the solution ``z`` (free time: physical values at
+        step ``c·dt``, see :meth:`step_factor`)."""
         lay = self.lay
-        u = z[lay.i_dir][:steps]
+        u = z[lay.direction][:steps]
         u = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
         return {
-            "steer": z[lay.i_s][:steps],
-            "speed": z[lay.i_v][:steps],
-            "rho": z[lay.i_rho][:steps],
+            "steer": z[lay.steer][:steps],
+            "speed": z[lay.speed][:steps],
+            "rho": z[lay.rho][:steps],
             "u": u,
             "pose": z[self.i_q][:steps],
             "s_init": z[self.i_s0] if self.free_start else self.s_given.copy(),
         }
+
+    def step_factor(self, z: np.ndarray) -> float:
+        """``c`` of the solution ``z``: its step is ``c·dt`` (1 without free time)."""
+        return float(z[self.i_c][0]) if self.free_time else 1.0
 
     def slack(self, z: np.ndarray) -> float:
         """Largest miss of a target in the solution ``z``: m, or rad × d_max."""
@@ -293,7 +317,7 @@ class PoseNLP:
         ``steps − 1``) select where the targets (rows of ``targets``) are met."""
         lb, ub = self.lbz.copy(), self.ubz.copy()
         k = steps - 1
-        for idx in (self.lay.i_r[k], self.lay.i_v[k]):
+        for idx in (self.lay.rate[k], self.lay.speed[k]):
             lb[idx] = 0.0
             ub[idx] = 0.0
         sel = np.zeros((self.n, self.n_targets))
