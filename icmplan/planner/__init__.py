@@ -15,6 +15,7 @@ The parts, each with the job its name says (imports go down this list, never up)
 * :mod:`~icmplan.planner.geometry` — angle wrap, ICM directions, pose targets;
 * :mod:`~icmplan.planner.result` — :class:`PlanResult`, :class:`PlanStatus`, the run of a plan,
   :func:`reference`;
+* :mod:`~icmplan.planner.cache` — built solvers on disk, keyed by their structure;
 * :mod:`~icmplan.planner.check` — the independent check every plan passes;
 * :mod:`~icmplan.planner.baseline` — the simple feasible motion and its path search;
 * :mod:`~icmplan.planner.pose_nlp` — the pose-to-pose NLP built on the OCP;
@@ -25,10 +26,12 @@ The parts, each with the job its name says (imports go down this list, never up)
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from icmplan.ocp import Weights
 from icmplan.planner.baseline import Baseline, Unreachable, baseline
+from icmplan.planner.cache import SolverCache, default_cache_dir
 from icmplan.planner.check import check_plan
 from icmplan.planner.geometry import wheel_direction
 from icmplan.planner.pose_nlp import POSE_WEIGHTS, SLACK_WEIGHT
@@ -57,11 +60,13 @@ __all__ = [
     "PlanStatus",
     "Progress",
     "Reference",
+    "SolverCache",
     "Unreachable",
     "bang_bang_steps",
     "bang_bang_time",
     "baseline",
     "check_plan",
+    "default_cache_dir",
     "plan",
     "plan_commands",
     "plan_poses",
@@ -80,12 +85,14 @@ def plan(
     max_duration: float | None = None,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
+    cache: SolverCache | str | Path | None = None,
 ) -> PlanResult:
     """Plan a scenario offline: a ``[poses]`` task by :func:`plan_poses` (minimum time), a
     command profile by :func:`plan_commands` (tracked with the future known).
 
     ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to pose tasks;
-    ``progress(done, total)`` is called as solves finish. Bad input raises
+    ``progress(done, total)`` is called as solves finish; ``cache`` (a directory) keeps the
+    built solvers of pose tasks on disk for the next run. Bad input raises
     :class:`~icmplan.errors.InputError`; a plan that cannot be found is a result with
     ``success=False``.
     """
@@ -99,6 +106,7 @@ def plan(
             max_duration=max_duration,
             weights=weights,
             options=options,
+            cache=cache,
         )
     _, commands = scenario.sample(platform.dt)
     return plan_commands(

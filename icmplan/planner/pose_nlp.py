@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from icmplan.ocp import IPOPT_DEFAULTS, NLP, OCP, OCPLayout, OCPSpec, Weights
+from icmplan.planner.cache import SolverCache
 from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
 from icmplan.state import WheelState
@@ -117,6 +119,37 @@ def _obstacle_rows(qx: Any, qy: Any, task: PoseTask) -> list[Any]:
     return rows
 
 
+@dataclass(frozen=True)
+class _Index:
+    """Where the OCP's variables sit in the pose NLP's decision vector (node × wheel)."""
+
+    alpha: np.ndarray
+    beta: np.ndarray
+    rho: np.ndarray
+    direction: np.ndarray
+    steer: np.ndarray
+    rate: np.ndarray
+    speed: np.ndarray
+
+
+def _free_time_ocp(
+    ocp_nlp: NLP, x: Any, c: Any, p_ocp: Any
+) -> tuple[Any, Any, np.ndarray, np.ndarray]:
+    """Cost, rows and row bounds of the OCP for physical values ``x`` at step ``c·dt``: its
+    equality rows (dynamics, coordination) evaluated on the grid of step ``dt``
+    (:func:`_time_scale`), its inequality rows (drive motor, command limits: algebraic in
+    one node's physical values) and its cost at the physical values."""
+    lay = ocp_nlp.layout
+    eq = np.flatnonzero(lay.lbg == lay.ubg)
+    ineq = np.flatnonzero(lay.lbg != lay.ubg)
+    f_phys, g_phys = ocp_nlp.evaluate(x, p_ocp)
+    _, g_grid = ocp_nlp.evaluate(x * c ** ca.DM(_time_scale(lay)), p_ocp)
+    g = ca.vertcat(g_grid[eq.tolist()], g_phys[ineq.tolist()])
+    lbg = np.concatenate([lay.lbg[eq], lay.lbg[ineq]])
+    ubg = np.concatenate([lay.ubg[eq], lay.ubg[ineq]])
+    return f_phys, g, lbg, ubg
+
+
 class PoseNLP:
     """The OCP over ``n`` nodes extended with world poses, obstacles, elastic pose targets and
     free start angles; with ``free_time``, also a free step length.
@@ -154,20 +187,62 @@ class PoseNLP:
         free_time: bool = False,
         c_bounds: tuple[float, float] = (0.5, 4.0),
         time_weight: float = 10.0,
+        cache: SolverCache | None = None,
     ) -> None:
         t0 = time.perf_counter()
-        self.platform = p = platform
+        self.platform = platform
         self.n = n
         self.free_start = free_start
         self.free_time = free_time
-        self.n_targets = m = len(task.via) + 1
-        w = p.n_wheels
-        self.s_given = np.zeros(w)
-        self.ocp = OCP(
-            OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0)
+        self.n_targets = len(task.via) + 1
+        self.s_given = np.zeros(platform.n_wheels)
+        ipopt = {**IPOPT_DEFAULTS, **_PLAN_IPOPT, **options}
+        key = SolverCache.key(
+            "pose",
+            {
+                "platform": platform.to_dict(),
+                "n": n,
+                "obstacles": [[ob.kind, list(ob.values)] for ob in task.obstacles],
+                "clearance": task.clearance,
+                "targets": self.n_targets,
+                "free_start": free_start,
+                "weights": asdict(weights),
+                "ipopt": ipopt,
+                "free_time": [free_time, list(c_bounds), time_weight],
+            },
         )
-        lay = self.lay = self.ocp.layout
-        ocp_nlp = self.ocp.nlp()
+        hit = cache.load(key) if cache is not None else None
+        if hit is not None:
+            self.solver, arrays = hit
+        else:
+            self.solver, arrays = self._build(
+                task, weights, ipopt, free_time, c_bounds, time_weight
+            )
+            if cache is not None:
+                cache.store(key, self.solver, arrays)
+        self.lay = _Index(**{k: arrays[k] for k in _Index.__dataclass_fields__})
+        self.i_q, self.i_ep, self.i_em = arrays["i_q"], arrays["i_ep"], arrays["i_em"]
+        self.i_s0, self.i_c = arrays["i_s0"], arrays["i_c"]
+        self.lbz, self.ubz = arrays["lbz"], arrays["ubz"]
+        self.lbg, self.ubg = arrays["lbg"], arrays["ubg"]
+        self.n_z = len(self.lbz)
+        self.cached = hit is not None
+        self.build_s = time.perf_counter() - t0
+
+    def _build(
+        self,
+        task: PoseTask,
+        weights: Weights,
+        ipopt: Mapping[str, Any],
+        free_time: bool,
+        c_bounds: tuple[float, float],
+        time_weight: float,
+    ) -> tuple[ca.Function, dict[str, np.ndarray]]:
+        """Build the solver; return it with the index and bound arrays (see the class)."""
+        p, n, m, free_start = self.platform, self.n, self.n_targets, self.free_start
+        w = p.n_wheels
+        ocp = OCP(OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0))
+        lay = ocp.layout
         x = ca.SX.sym("x", lay.n_x)
         q = ca.SX.sym("pose", 3, n)
         ep = ca.SX.sym("e_plus", 3, m)
@@ -178,13 +253,13 @@ class PoseNLP:
         wslack = ca.SX.sym("slack_weight")
         s_init = ca.SX.sym("s_init", w)
         c = ca.SX.sym("c", 1 if free_time else 0)
-        p_ocp = _ocp_params(self.ocp, s_init)
+        p_ocp = _ocp_params(ocp, s_init)
         if free_time:
-            f_ocp, g_ocp, lbg_ocp, ubg_ocp = self._free_time_ocp(ocp_nlp, x, c, p_ocp)
+            f_ocp, g_ocp, lbg_ocp, ubg_ocp = _free_time_ocp(ocp.nlp(), x, c, p_ocp)
             x_grid = x * c ** ca.DM(_time_scale(lay))
             f_ocp = f_ocp + time_weight * n * p.dt * c
         else:
-            f_ocp, g_ocp = ocp_nlp.evaluate(x, p_ocp)
+            f_ocp, g_ocp = ocp.nlp().evaluate(x, p_ocp)
             lbg_ocp, ubg_ocp = lay.lbg, lay.ubg
             x_grid = x
         g_pose = _pose_rows(x_grid, lay, q, start, p.d_max, p.dt)
@@ -197,54 +272,39 @@ class PoseNLP:
         par = [start, ca.vec(tgt), ca.vec(sel), wslack] + ([] if free_start else [s_init])
         g = ca.vertcat(g_ocp, g_pose, *g_obs, g_pin)
         nlp = {"x": z, "p": ca.vertcat(*par), "f": f, "g": g}
-        ipopt = {**IPOPT_DEFAULTS, **_PLAN_IPOPT, **options}
-        self.solver = ca.nlpsol(
+        solver = ca.nlpsol(
             "icmplan_plan",
             "ipopt",
             nlp,
-            {"print_time": False, "error_on_fail": False, "ipopt": ipopt},
+            {"print_time": False, "error_on_fail": False, "ipopt": dict(ipopt)},
         )
         nx = lay.n_x
-        self.i_q = nx + np.arange(3 * n).reshape(n, 3)
-        self.i_ep = nx + 3 * n + np.arange(3 * m).reshape(m, 3)
-        self.i_em = self.i_ep + 3 * m
-        base = nx + 3 * n + 6 * m
-        self.i_s0 = base + np.arange(w) if free_start else np.zeros(0, int)
-        self.i_c = base + len(self.i_s0) + np.arange(c.numel())
-        self.n_z = z.numel()
-        n_s0 = len(self.i_s0)
+        n_s0 = w if free_start else 0
         n_c = c.numel()
-        self.lbz = np.concatenate(
-            [lay.lbx, np.full(3 * n, -np.inf), np.zeros(6 * m), np.full(n_s0, -1e4)]
-            + [np.full(n_c, c_bounds[0])]  # noqa: RUF005 (the layout of z, part by part)
-        )
-        self.ubz = np.concatenate(
-            [lay.ubx, np.full(3 * n, np.inf), np.full(6 * m, np.inf), np.full(n_s0, 1e4)]
-            + [np.full(n_c, c_bounds[1])]  # noqa: RUF005
-        )
+        i_ep = nx + 3 * n + np.arange(3 * m).reshape(m, 3)
+        base = nx + 3 * n + 6 * m
+        lo_c, hi_c = np.full(n_c, c_bounds[0]), np.full(n_c, c_bounds[1])
         n_obs = sum(int(gi.numel()) for gi in g_obs)
-        self.lbg = np.concatenate([lbg_ocp, np.zeros(3 * n), np.zeros(n_obs), np.zeros(3 * m)])
-        self.ubg = np.concatenate(
-            [ubg_ocp, np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
-        )
-        self.build_s = time.perf_counter() - t0
-
-    def _free_time_ocp(
-        self, ocp_nlp: NLP, x: Any, c: Any, p_ocp: Any
-    ) -> tuple[Any, Any, np.ndarray, np.ndarray]:
-        """Cost, rows and row bounds of the OCP for physical values ``x`` at step ``c·dt``: its
-        equality rows (dynamics, coordination) evaluated on the grid of step ``dt``
-        (:func:`_time_scale`), its inequality rows (drive motor, command limits: algebraic in
-        one node's physical values) and its cost at the physical values."""
-        lay = self.lay
-        eq = np.flatnonzero(lay.lbg == lay.ubg)
-        ineq = np.flatnonzero(lay.lbg != lay.ubg)
-        f_phys, g_phys = ocp_nlp.evaluate(x, p_ocp)
-        _, g_grid = ocp_nlp.evaluate(x * c ** ca.DM(_time_scale(lay)), p_ocp)
-        g = ca.vertcat(g_grid[eq.tolist()], g_phys[ineq.tolist()])
-        lbg = np.concatenate([lay.lbg[eq], lay.lbg[ineq]])
-        ubg = np.concatenate([lay.ubg[eq], lay.ubg[ineq]])
-        return f_phys, g, lbg, ubg
+        arrays = {
+            "i_q": nx + np.arange(3 * n).reshape(n, 3),
+            "i_ep": i_ep,
+            "i_em": i_ep + 3 * m,
+            "i_s0": base + np.arange(n_s0),
+            "i_c": base + n_s0 + np.arange(n_c),
+            "lbz": np.concatenate(
+                [lay.lbx, np.full(3 * n, -np.inf), np.zeros(6 * m), np.full(n_s0, -1e4), lo_c]
+            ),
+            "ubz": np.concatenate(
+                [lay.ubx, np.full(3 * n, np.inf), np.full(6 * m, np.inf), np.full(n_s0, 1e4), hi_c]
+            ),
+            "lbg": np.concatenate([lbg_ocp, np.zeros(3 * n), np.zeros(n_obs), np.zeros(3 * m)]),
+            "ubg": np.concatenate(
+                [ubg_ocp, np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
+            ),
+        }
+        for name in _Index.__dataclass_fields__:
+            arrays[name] = np.asarray(getattr(lay, name))
+        return solver, arrays
 
     def pack(
         self,

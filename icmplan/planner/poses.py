@@ -48,6 +48,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,6 +56,7 @@ import numpy as np
 from icmplan.errors import InputError
 from icmplan.ocp import Weights
 from icmplan.planner.baseline import Baseline, Unreachable, baseline
+from icmplan.planner.cache import SolverCache, as_cache
 from icmplan.planner.check import GOAL_TOL_HEADING, GOAL_TOL_XY, check_plan
 from icmplan.planner.geometry import icm_rows, pose_targets, wrap
 from icmplan.planner.pose_nlp import POSE_WEIGHTS, SLACK_WEIGHT, PoseNLP, retime
@@ -137,6 +139,7 @@ class PoseProblem:
     weights: Weights
     options: Mapping[str, Any]
     slack_weight: float
+    cache: SolverCache | None = None
 
     @property
     def start(self) -> np.ndarray:
@@ -178,7 +181,13 @@ class PoseProblem:
 
     def build(self, n: int) -> PoseNLP:
         return PoseNLP(
-            self.platform, n, self.task, self.steer_init is None, self.weights, self.options
+            self.platform,
+            n,
+            self.task,
+            self.steer_init is None,
+            self.weights,
+            self.options,
+            cache=self.cache,
         )
 
 
@@ -231,6 +240,168 @@ def probe(
         good = not probs
     search.record(entry, el, it)
     return good, ok, traj, entry
+
+
+#: The free-time solve has the lower bound's nodes (at least this many): its step ``c·dt``
+#: then comes out a little longer than the control period.
+FREE_TIME_MIN_NODES = 10
+#: Cost per second of plan in the free-time solve: small against the price of a miss (1 mm
+#: costs as much as 1 s at the default slack weight × 10), large against the regulariser.
+TIME_WEIGHT = 10.0
+#: Free-time solves on the final grid at most (each moves the number of steps to ceil(n·c)).
+FREE_TIME_SOLVES = 4
+#: Nodes of the final free-time NLP beyond the first estimate (room for a longer plan).
+FREE_TIME_MARGIN = 0.04
+
+
+def free_time_solve(
+    prob: PoseProblem, search: Search, base_traj: Traj, n_base: int
+) -> tuple[int, dict[str, np.ndarray]] | None:
+    """Minimum time in one solve: the plan on ``n`` nodes with a free step ``c·dt``
+    (:class:`PoseNLP` with ``free_time``), warm-started from the baseline squeezed onto them.
+    Returns the number of control steps it needs, ``ceil(n·c)``, and its trajectory mapped
+    onto the control period (rates and speeds × c: the same motion on the same path, ``c``
+    times faster, which :func:`~icmplan.planner.pose_nlp.retime` then stretches onto the
+    steps); None when the solve failed (not converged, a miss, ``c`` at its bound)."""
+    n = max(FREE_TIME_MIN_NODES, search.lo + 1)
+    if n >= n_base:
+        return None
+    c0 = n_base / n
+    c_hi = max(2.0, 1.5 * c0)
+    t0 = time.perf_counter()
+    nlp = PoseNLP(
+        prob.platform,
+        n,
+        prob.task,
+        prob.steer_init is None,
+        prob.weights,
+        prob.options,
+        free_time=True,
+        c_bounds=(0.5, c_hi),
+        time_weight=TIME_WEIGHT,
+        cache=prob.cache,
+    )
+    search.build_s += time.perf_counter() - t0
+    nodes = prob.nodes_for(n)
+    guess = retime(base_traj, n, n)
+    guess["rho"] = guess["rho"] / c0
+    guess["speed"] = guess["speed"] / c0
+    z0 = nlp.pack(guess, nodes, prob.targets, c=c0)
+    weight = 10.0 * prob.slack_weight
+    ok, status, z, it, el = nlp.solve(
+        n, nodes, prob.targets, z0, prob.start, prob.steer_init, weight
+    )
+    c = nlp.step_factor(z)
+    miss = nlp.slack(z)
+    entry: dict[str, Any] = {
+        "steps": n,
+        "free_time": True,
+        "step_factor": c,
+        "duration": n * c * prob.platform.dt,
+        "status": status,
+        "iterations": it,
+        "solve_s": el,
+        "miss": miss,
+    }
+    search.record(entry, el, it)
+    if not (ok and np.all(np.isfinite(z)) and miss <= GOAL_TOL_XY and c < 0.999 * c_hi):
+        entry["verdict"] = "failed: bisection"
+        return None
+    traj = nlp.unpack(z, n)
+    traj["rho"] = traj["rho"] * c
+    traj["speed"] = traj["speed"] * c
+    steps = math.ceil(n * c - 1e-6)
+    entry["verdict"] = f"{steps} steps"
+    return steps, traj
+
+
+def _free_time_nlp(prob: PoseProblem, n: int, c_hi: float) -> PoseNLP:
+    return PoseNLP(
+        prob.platform,
+        n,
+        prob.task,
+        prob.steer_init is None,
+        prob.weights,
+        prob.options,
+        free_time=True,
+        c_bounds=(0.5, c_hi),
+        time_weight=TIME_WEIGHT,
+        cache=prob.cache,
+    )
+
+
+def free_time_steps(
+    prob: PoseProblem,
+    search: Search,
+    base_traj: Traj,
+    n_base: int,
+    n_max: int,
+    progress: Progress | None = None,
+) -> bool:
+    """Minimum time by free-time solves instead of a search over N.
+
+    A plan on ``N`` nodes with step ``c·dt`` and ``c ≤ 1`` *is* a plan on the control grid:
+    the same nodes (angles, directions, poses) at step ``dt``, i.e. slowed by ``c``, with
+    rates, speeds and rho × c and normalised accelerations × c², which keeps every limit and
+    every equality of the OCP (the coordination rows are linear in rho or free of it), and the
+    poses (rho·dt per step is unchanged). So the executed plan is the free-time solution itself,
+    mapped exactly, and then checked by the independent check. One coarse solve
+    (:func:`free_time_solve`) estimates ``N = ceil(n·c)``; then the free-time NLP over ``N``
+    nodes (plus :data:`FREE_TIME_MARGIN`) is solved with the goal at node ``N − 1``, and ``N``
+    moves to ``ceil(N·c)`` until it stays (at most :data:`FREE_TIME_SOLVES` solves); every
+    solution with ``c ≤ 1`` that passes the check is a plan, the shortest is kept. At the fixed
+    point ``(N − 1)/N < c ≤ 1``: the free-time optimum needs more than ``N − 1`` periods.
+    Updates ``search``; False when bisection has to take over."""
+    est = free_time_solve(prob, search, base_traj, n_base)
+    if progress is not None:
+        progress(1, 3)
+    if est is None:
+        return False
+    steps, ref = est
+    if steps >= n_max:  # nothing shorter than the baseline (or max_duration) expected
+        return search.best is not None
+    n = min(n_max, steps + max(2, math.ceil(FREE_TIME_MARGIN * steps)))
+    nlp = _free_time_nlp(prob, n, 1.5 * n_max / steps)
+    search.build_s += nlp.build_s
+    found: int | None = None
+    for _ in range(FREE_TIME_SOLVES):
+        nodes = prob.nodes_for(steps)
+        z0 = nlp.pack(retime(ref, steps, n), nodes, prob.targets, c=1.0)
+        _, status, z, it, el = nlp.solve(
+            steps, nodes, prob.targets, z0, prob.start, prob.steer_init, 10 * prob.slack_weight
+        )
+        c = nlp.step_factor(z)
+        entry: dict[str, Any] = {
+            "steps": steps,
+            "free_time": True,
+            "step_factor": c,
+            "duration": steps * c * prob.platform.dt,
+            "status": status,
+            "iterations": it,
+            "solve_s": el,
+            "miss": nlp.slack(z),
+        }
+        search.record(entry, el, it)
+        if not (np.all(np.isfinite(z)) and entry["miss"] <= GOAL_TOL_XY):
+            entry["verdict"] = "failed"
+            break
+        traj = nlp.unpack(z, n)
+        traj["rho"] = traj["rho"] * c  # the same motion on the step dt: slowed (c ≤ 1)
+        traj["speed"] = traj["speed"] * c
+        if c <= 1.0:
+            _, probs, _ = prob.verify(traj, steps)
+            entry["check"] = probs
+            if not probs and (found is None or steps < found):
+                search.best = (steps, traj, "optimiser")
+                found = steps
+        entry["verdict"] = "feasible" if found == steps else "not a plan"
+        nxt = math.ceil(steps * c - 1e-9)
+        if nxt == steps or nxt > n or (found is not None and nxt >= found):
+            break
+        steps, ref = nxt, {k: v[:steps] if k != "s_init" else v for k, v in traj.items()}
+    if progress is not None:
+        progress(2, 3)
+    return found is not None
 
 
 def bisect_steps(
@@ -327,6 +498,8 @@ def plan_poses(
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
     slack_weight: float = SLACK_WEIGHT,
+    free_time: bool = True,
+    cache: SolverCache | str | Path | None = None,
 ) -> PlanResult:
     """Minimum-time motion from ``task.start`` through ``task.via`` to ``task.goal``, at rest at
     both ends, within the wheel limits (see the module docstring for the formulation).
@@ -350,12 +523,19 @@ def plan_poses(
         IPOPT options for the solves.
     slack_weight : float
         Price of missing a target, per m (heading × d_max), in the elastic solves.
+    free_time : bool
+        Find the number of steps with one free-time solve (:func:`free_time_steps`), with
+        bisection as the fallback; False: bisection only (the method of earlier versions).
+    cache : SolverCache, path or None
+        Built solvers are loaded from and stored in this directory
+        (:class:`~icmplan.planner.cache.SolverCache`); None builds every solver.
 
     Returns
     -------
     PlanResult
         ``mode="pose"``, ``baseline_duration`` set; ``info["source"]`` says whether the plan
-        came from the optimiser or is the baseline itself.
+        came from the optimiser or is the baseline itself, ``info["method"]`` how the number
+        of steps was found (``"free_time"``, ``"bisection"``, ``"baseline"``).
 
     Raises
     ------
@@ -405,6 +585,7 @@ def plan_poses(
         weights=weights,
         options=options,
         slack_weight=slack_weight,
+        cache=as_cache(cache),
     )
     base_traj = _baseline_traj(base, prob.start, platform.n_wheels)
     _, probs_b, _ = prob.verify(base_traj, n_base)
@@ -416,15 +597,23 @@ def plan_poses(
     best = (n_base, base_traj, "baseline") if n_max == n_base else None
     search = Search(best=best, lo=min(_lower_bound(platform, task, dt), n_max - 1))
     hi = n_max if best is not None else n_max + 1
+    method = "baseline"
     if n_max >= 2 and hi - search.lo > 1:
-        bisect_steps(prob, search, hi, n_max, base_traj, progress)
+        method = "free_time"
+        if not (free_time and free_time_steps(prob, search, base_traj, n_base, n_max, progress)):
+            method = "bisection"
+            bisect_steps(prob, search, hi, n_max, base_traj, progress)
     if progress is not None:
         progress(1, 1)
-    return _pose_result(prob, base, search, max_duration)
+    return _pose_result(prob, base, search, max_duration, method)
 
 
 def _pose_result(
-    prob: PoseProblem, base: Baseline, search: Search, max_duration: float | None
+    prob: PoseProblem,
+    base: Baseline,
+    search: Search,
+    max_duration: float | None,
+    method: str,
 ) -> PlanResult:
     """The :class:`PlanResult` of a finished search (its best plan checked once more)."""
     dt = prob.platform.dt
@@ -439,7 +628,7 @@ def _pose_result(
             f"takes {base.duration:.3f} s)",
             duration=0.0,
             run=None,
-            info={"log": log},
+            info={"log": log, "method": method},
             mode="pose",
             solve_time=search.solve_s,
             build_time=search.build_s,
@@ -454,6 +643,7 @@ def _pose_result(
     plan_meta = {
         "mode": "pose",
         "source": source,
+        "method": method,
         "baseline_duration": base.duration,
         "via_nodes": via_nodes,
         "solves": log,
@@ -470,7 +660,7 @@ def _pose_result(
             f"minimum time {steps * dt:.3f} s ({steps} steps; baseline {base.duration:.3f} s)"
             f"{proven}"
         )
-    info = {**vals, "source": source, "log": log, "via_nodes": via_nodes}
+    info = {**vals, "source": source, "method": method, "log": log, "via_nodes": via_nodes}
     info["lower_bound"] = search.lo
     return PlanResult(
         success=True,
