@@ -131,6 +131,16 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument(
         "--figures", type=Path, help="directory for the figures (path, steering, drive)"
     )
+    plan.add_argument(
+        "--cache",
+        type=Path,
+        nargs="?",
+        const=_DEFAULT_CACHE,
+        default=None,
+        metavar="DIR",
+        help="keep built solvers of pose tasks in DIR for the next run (without DIR: "
+        "~/.cache/icmplan; entries are tens of MB)",
+    )
     plan.set_defaults(func=_cmd_plan)
 
     bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
@@ -152,6 +162,16 @@ def _parser() -> argparse.ArgumentParser:
     _add_platform(bench)
     bench.set_defaults(func=_cmd_bench)
     return parser
+
+
+_DEFAULT_CACHE = Path("~/.cache/icmplan (default)")
+
+
+def _cache_dir(path: Path) -> Path:
+    """--cache DIR, or the default cache directory for a bare --cache."""
+    from icmplan.planner import default_cache_dir
+
+    return default_cache_dir() if path == _DEFAULT_CACHE else path
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
@@ -176,7 +196,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             check_writable(path)
     progress = Progress(f"plan {scenario.name} (solves)", delay=0.0)
     try:
-        result = plan(platform, scenario, progress=progress)
+        cache = None if args.cache is None else _cache_dir(args.cache)
+        result = plan(platform, scenario, progress=progress, cache=cache)
     finally:
         progress.close()
     summary = result.summary()

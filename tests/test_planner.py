@@ -18,6 +18,8 @@ from icmplan import InputError, Platform, estimate_twist
 from icmplan.planner import (
     Baseline,
     PlanResult,
+    PlanStatus,
+    SolverCache,
     bang_bang_steps,
     bang_bang_time,
     baseline,
@@ -221,6 +223,52 @@ def test_heading_is_reached_by_the_shorter_turn() -> None:
     assert res.success, res.message
     assert res.run is not None
     assert res.run.pose[-1, 2] == pytest.approx(math.radians(-10.0), abs=1e-3)
+
+
+def test_free_time_is_no_longer_than_bisection() -> None:
+    # One free-time solve replaces the search over N; bisection remains the fallback.
+    t = task((0.1, 0.0, 0.3))
+    ft = plan_poses(COB, t, initial_steer=0.0)
+    bi = plan_poses(COB, t, initial_steer=0.0, free_time=False)
+    assert_valid_pose_plan(ft, t)
+    assert_valid_pose_plan(bi, t)
+    assert ft.info["method"] == "free_time" and bi.info["method"] == "bisection"
+    assert ft.duration <= bi.duration + 1e-12
+    assert ft.solves < bi.solves
+    assert ft.status is PlanStatus.OPTIMAL and ft.status == "optimal"
+    # The free-time solution that became the plan ran at a step c·dt with c ≤ 1 (slowed onto
+    # the grid), and needed more than one period less.
+    (last,) = [e for e in ft.info["log"] if e.get("verdict") == "feasible"]
+    assert (last["steps"] - 1) / last["steps"] < last["step_factor"] <= 1.0
+
+
+def test_a_second_run_loads_the_solvers_from_the_cache(tmp_path: Path) -> None:
+    t = task((0.1, 0.0, 0.3))
+    first = plan_poses(COB, t, initial_steer=0.0, cache=tmp_path)
+    second = plan_poses(COB, t, initial_steer=0.0, cache=SolverCache(tmp_path))
+    assert first.info["cache"]["misses"] >= 1
+    assert second.info["cache"] == {"hits": first.info["cache"]["misses"], "misses": 0}
+    assert first.run is not None and second.run is not None
+    np.testing.assert_array_equal(first.run.steer, second.run.steer)
+    # Another obstacle is another structure; a damaged entry is rebuilt, not trusted.
+    k1 = SolverCache.key("pose", {"obstacles": []})
+    assert k1 != SolverCache.key("pose", {"obstacles": [["circle", [1.0, 0.0, 0.1]]]})
+    for f in tmp_path.glob("*.casadi"):
+        f.write_bytes(b"not a solver")
+    third = plan_poses(COB, t, initial_steer=0.0, cache=tmp_path)
+    assert third.info["cache"]["hits"] == 0 and third.duration == first.duration
+
+
+def test_plan_cli_cache_option(tmp_path: Path) -> None:
+    from icmplan.cli import main
+
+    toml = tmp_path / "t.toml"
+    toml.write_text("initial_steer = 0.0\n[poses]\nstart = [0, 0, 0]\ngoal = [0.2, 0, 0]\n")
+    cache = tmp_path / "cache"
+    for _ in range(2):
+        assert main(["plan", str(toml), "--cache", str(cache), "--json", str(tmp_path / "s")]) == 0
+    assert len(list(cache.glob("pose-*.casadi"))) == 1
+    assert json.loads((tmp_path / "s").read_text())["plan_success"]
 
 
 def test_goal_equal_to_start_is_a_single_row_at_rest() -> None:

@@ -661,6 +661,8 @@ def _pose_result(
             f"{proven}"
         )
     info = {**vals, "source": source, "method": method, "log": log, "via_nodes": via_nodes}
+    if prob.cache is not None:
+        info["cache"] = {"hits": prob.cache.hits, "misses": prob.cache.misses}
     info["lower_bound"] = search.lo
     return PlanResult(
         success=True,
