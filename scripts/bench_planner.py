@@ -1,7 +1,8 @@
 """Benchmark of the offline planner (icmplan.planner): prints numbers, asserts nothing.
 
-1. Pose to pose: ``problems/p2p_translate.toml`` against the analytic bang-bang time of the
-   drive limits, ``problems/p2p_park.toml`` against the simple baseline.
+1. Pose to pose, every bundled ``[poses]`` task: the free-time method with an empty solver
+   cache and then warm (median of ``--repeats``), against bisection on the number of steps (the
+   method of earlier versions); the straight move against the analytic bang-bang time.
 2. Command tracking: the plan against the closed-loop MPC (no smoothing on either) on
    ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
@@ -18,13 +19,14 @@ from __future__ import annotations
 
 import argparse
 import resource
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from icmplan.controllers import make_controller
-from icmplan.planner import bang_bang_time, plan, plan_commands
+from icmplan.planner import PlanResult, bang_bang_time, plan_commands, plan_poses
 from icmplan.platform import Platform
 from icmplan.runfile import summarize
 from icmplan.scenario import PoseTask, Scenario, Sine, load_scenario
@@ -63,40 +65,62 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def pose_section(p: Platform, quick: bool) -> None:
-    print("== pose to pose (minimum time)")
+def pose_section(p: Platform, quick: bool, repeats: int) -> None:
+    """Every bundled pose task: today's free-time method (cold cache, then warm-cache runs:
+    median) against bisection (the method of earlier versions), and the straight move
+    against the analytic bang-bang time."""
+    print("== pose to pose (minimum time): free time vs bisection")
     lim = p.limits
-    cases = [("p2p_translate", load_scenario(ROOT / "problems/p2p_translate.toml"))]
     if quick:
-        cases = [
-            (
-                "translate 0.3 m",
-                Scenario(name="t03", poses=PoseTask((0.0, 0.0, 0.0), (0.3, 0.0, 0.0))),
-            )
-        ]
+        cases = [("translate 0.3 m", PoseTask((0.0, 0.0, 0.0), (0.3, 0.0, 0.0)), 0.0)]
     else:
-        cases.append(("p2p_park", load_scenario(ROOT / "problems/p2p_park.toml")))
-    for label, sc in cases:
-        t0 = time.perf_counter()
-        res = plan(p, sc)
-        wall = time.perf_counter() - t0
-        s = res.summary()
-        print(f"  {label}: {res.message}")
-        print(
-            f"    duration {res.duration:.3f} s, baseline {res.baseline_duration:.3f} s, "
-            f"violations {s.get('violations')}, goal error {s.get('goal_error_m', 0) * 1e3:.2g} mm"
-            f" / {s.get('goal_error_rad', 0) * 1e3:.2g} mrad; {res.solves} solves, "
-            f"{res.iterations} iterations, build {res.build_time:.1f} s, solve "
-            f"{res.solve_time:.1f} s, wall {wall:.1f} s"
-        )
-        assert sc.poses is not None
-        d = float(np.hypot(sc.poses.goal[0] - sc.poses.start[0], sc.poses.goal[1]))
-        if sc.poses.goal[2] == sc.poses.start[2] and not sc.poses.obstacles:
-            t_bb = bang_bang_time(d, lim.drive_speed, lim.drive_accel)
-            print(
-                f"    analytic bang-bang {t_bb:.4f} s: plan {res.duration:.4f} s, "
-                f"{100 * (res.duration - t_bb) / t_bb:+.2f} %"
-            )
+        cases = []
+        for path in sorted((ROOT / "problems").glob("*.toml")):
+            sc = load_scenario(path)
+            if sc.poses is not None:
+                cases.append((path.stem, sc.poses, sc.initial_steer))
+    with tempfile.TemporaryDirectory(prefix="icmplan_bench_cache_") as tmp:
+        for label, task, steer in cases:
+            runs = []
+            for i in range(1 + repeats):  # the first with an empty cache
+                t0 = time.perf_counter()
+                res = plan_poses(p, task, initial_steer=steer, cache=tmp)
+                runs.append((time.perf_counter() - t0, res))
+                if i == 0:
+                    _pose_line(f"{label} free time, cold cache", res, runs[0][0])
+            if repeats:
+                warm = [w for w, _ in runs[1:]]
+                res = runs[-1][1]
+                _pose_line(
+                    f"{label} free time, warm cache (median of {repeats})",
+                    res,
+                    float(np.median(warm)),
+                )
+            t0 = time.perf_counter()
+            bis = plan_poses(p, task, initial_steer=steer, free_time=False)
+            _pose_line(f"{label} bisection", bis, time.perf_counter() - t0)
+            d = float(np.hypot(task.goal[0] - task.start[0], task.goal[1] - task.start[1]))
+            if task.goal[2] == task.start[2] and not task.obstacles and not task.via:
+                t_bb = bang_bang_time(d, lim.drive_speed, lim.drive_accel)
+                ft = [e for e in res.info.get("log", []) if e.get("free_time")]
+                est = ft[-1]["duration"] if ft else float("nan")
+                print(
+                    f"    analytic bang-bang {t_bb:.4f} s: plan {res.duration:.4f} s "
+                    f"({100 * (res.duration - t_bb) / t_bb:+.2f} %, on the 20 ms grid), "
+                    f"free-time optimum {est:.4f} s ({100 * (est - t_bb) / t_bb:+.3f} %)"
+                )
+    print(f"  peak RSS {peak_rss_mb():.0f} MB")
+
+
+def _pose_line(label: str, res: PlanResult, wall: float) -> None:
+    s = res.summary()
+    print(
+        f"  {label}: duration {res.duration:.3f} s (baseline {res.baseline_duration:.3f} s), "
+        f"{res.info.get('method')}, violations {s.get('violations')}, goal error "
+        f"{s.get('goal_error_m', 0) * 1e3:.2g} mm / {s.get('goal_error_rad', 0) * 1e3:.2g} mrad;"
+        f" {res.solves} solves, {res.iterations} iterations, build {res.build_time:.1f} s, "
+        f"solve {res.solve_time:.1f} s, wall {wall:.1f} s"
+    )
 
 
 def tracking_section(p: Platform, quick: bool) -> None:
@@ -169,12 +193,13 @@ def main() -> None:
     ap.add_argument(
         "--only", choices=["pose", "track", "time"], help="run one section only", default=None
     )
+    ap.add_argument("--repeats", type=int, default=3, help="warm-cache runs per pose task (median)")
     ap.add_argument("--window", type=int, default=600, help="window of long scenarios, steps")
     ap.add_argument("--lookahead", type=int, default=250, help="lookahead of a window, steps")
     args = ap.parse_args()
     p = Platform.care_o_bot_3()
     if args.only in (None, "pose"):
-        pose_section(p, args.quick)
+        pose_section(p, args.quick, args.repeats)
     if args.only in (None, "track"):
         tracking_section(p, args.quick)
     if args.only in (None, "time"):
