@@ -301,12 +301,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     platform = load_platform(args.platform)
     scenario = load_scenario(args.scenario)
     plan = None
+    ref = None
     if args.reference is not None:
+        from icmplan.planner import reference
         from icmplan.runfile import load_run
 
         if args.controller != "mpc":
             raise InputError("--reference: only the mpc controller follows a plan")
         plan = load_run(args.reference)
+        ref = reference(plan)  # the plan's start pose: the run is placed in its frame
     elif scenario.is_pose_task:
         raise InputError(
             f"{args.scenario}: a [poses] task has no commands to simulate; "
@@ -317,14 +320,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             check_writable(path)
     initial_steer = scenario.initial_steer
     preview = None
-    ref = None
     if plan is not None:  # the plan's twist is the command, previewed; start where it starts
-        from icmplan.planner import reference
-
-        ref = reference(plan)
-        commands = ref.commands
+        commands = np.asarray(plan.twist)
         preview = commands
-        initial_steer = tuple(float(a) for a in ref.initial_steer)
+        initial_steer = tuple(float(a) for a in plan.initial_steer)
     else:
         _, commands = scenario.sample(platform.dt)
     kw = {"solver": args.mpc_solver} if args.controller == "mpc" else {}
