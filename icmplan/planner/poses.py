@@ -11,18 +11,29 @@ infeasibility. The nodes after ``N − 1`` are free (they settle at rest at zero
 serves every ``N ≤ N_max``. The rest of the cost is the OCP's with small weights
 (:data:`~icmplan.planner.pose_nlp.POSE_WEIGHTS`): a regulariser.
 
-Feasibility is monotone in ``N`` (a plan can always wait at rest at the goal), so the minimum
-time is found by bisection on ``N`` (:func:`bisect_steps`). The upper end is the baseline
-(:func:`~icmplan.planner.baseline.baseline`), feasible by construction and checked; its length
-is ``N_max`` and it is the first warm start. Each further solve is warm-started from the best
-plan so far (or the closest approach of the last solve), retimed to the new ``N``. The lower
-end is 0.8 × a bound from the limits (the bang-bang time of the straight-line distance, the
-rotation at the command limit). A probe is feasible when its plan passes the independent check
-(:func:`~icmplan.planner.check.check_plan`), and infeasible when its solve converged with a
-miss; a solve that did not converge proves nothing and is retried once after a probe closer to
-the feasible end. The result is the shortest plan that passed the check, so it is never longer
-than the baseline (which is the plan itself when no shorter one is found:
-``info["source"] == "baseline"``).
+**Free time** (the default, :func:`free_time_steps`): the same NLP with a free step ``c·dt``
+(:class:`~icmplan.planner.pose_nlp.PoseNLP` with ``free_time``) and the plan's duration in
+the cost. A solution with ``c ≤ 1`` is a plan on the control grid as it stands (the same nodes
+at step ``dt``, slowed by ``c``: every limit and equality still holds, the poses are the same),
+so the executed plan is the optimiser's own nodes, checked by the independent check
+(:func:`~icmplan.planner.check.check_plan`). One coarse free-time solve from the baseline
+estimates ``N = ceil(n·c)``, and the solve over ``N`` nodes, repeated with ``N ← ceil(N·c)``
+until ``N`` stays, gives the plan: usually two solves in all.
+
+**Bisection** (the fallback when no free-time solution with ``c ≤ 1`` passes the check, and
+``free_time=False``): feasibility is monotone in ``N`` (a plan can always wait at rest at the
+goal), so the fewest steps are found by bisection on ``N`` (:func:`bisect_steps`). The upper
+end is the baseline (:func:`~icmplan.planner.baseline.baseline`), feasible by construction and
+checked; its length is ``N_max`` and it is the first warm start. Each further solve is
+warm-started from the best plan so far (or the closest approach of the last solve), retimed to
+the new ``N``. The lower end is 0.8 × a bound from the limits (the bang-bang time of the
+straight-line distance, the rotation at the command limit). A probe is feasible when its plan
+passes the check, and infeasible when its solve converged with a miss; a solve that did not
+converge proves nothing and is retried once after a probe closer to the feasible end.
+
+Either way the result is the shortest plan that passed the check, never longer than the
+baseline (which is the plan itself when no shorter one is found:
+``info["source"] == "baseline"``; ``info["method"]`` says which method found it).
 
 Via poses are met at nodes placed in proportion to the baseline's arrival times at them (the
 baseline is at rest at each via; the plan passes through them moving). Given that placement the
@@ -502,7 +513,9 @@ def plan_poses(
     cache: SolverCache | str | Path | None = None,
 ) -> PlanResult:
     """Minimum-time motion from ``task.start`` through ``task.via`` to ``task.goal``, at rest at
-    both ends, within the wheel limits (see the module docstring for the formulation).
+    both ends, within the wheel limits (see the module docstring for the formulation). (Long
+    only by this documentation: the body validates, builds the baseline and the
+    :class:`PoseProblem`, and hands over to :func:`free_time_steps` or :func:`bisect_steps`.)
 
     Parameters
     ----------

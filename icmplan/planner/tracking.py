@@ -127,7 +127,9 @@ def plan_commands(
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
 ) -> PlanResult:
-    """Track a whole command profile with the future known (see the module docstring).
+    """Track a whole command profile with the future known (see the module docstring). (Long
+    by its documentation and the window loop, kept in one place so the state carried from one
+    window to the next is visible.)
 
     Parameters
     ----------
