@@ -4,13 +4,15 @@ Building the NLP of a plan (CasADi's symbolic derivatives and IPOPT's setup) cos
 more than a warm-started solve; a second run of the same plan loads the solver instead
 (:meth:`casadi.Function.save` / :meth:`casadi.Function.load`) with its index arrays (a plain
 ``.npz``, no pickle). The key is a hash of everything the build depends on (the icmplan and
-CasADi versions, the platform, the sizes, the obstacles, weights and options): a changed input
-is a different entry, never a stale one. Entries are written atomically (a temporary file
-renamed into place), so concurrent runs at worst build twice.
+CasADi versions, the code of the modules compiled into it, the platform, the sizes, the
+obstacles, weights and options): a changed input is a different entry, never a stale one.
+Entries are written atomically (a temporary file renamed into place), so concurrent runs at
+worst build twice.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -58,6 +60,7 @@ class SolverCache:
             "kind": kind,
             "icmplan": icmplan.__version__,
             "casadi": ca.CasadiMeta.version(),
+            "code": _code_hash(),
             **structure,
         }
         text = json.dumps(desc, sort_keys=True, default=_jsonable)
@@ -90,6 +93,21 @@ class SolverCache:
             _atomic(self.directory / f"{key}.casadi", lambda p: solver.save(p), ".casadi")
         except (OSError, RuntimeError):
             pass
+
+
+@functools.cache
+def _code_hash() -> str:
+    """Hash of the modules a built solver depends on: an edited formulation under the same
+    version number is a new entry too."""
+    root = Path(icmplan.__file__).parent
+    h = hashlib.sha256()
+    for rel in _BUILT_FROM:
+        h.update((root / rel).read_bytes())
+    return h.hexdigest()[:16]
+
+
+#: Modules whose code is compiled into a cached solver.
+_BUILT_FROM = ("ocp.py", "kinematics.py", "platform.py", "planner/pose_nlp.py")
 
 
 def _atomic(path: Path, write: Any, suffix: str) -> None:
