@@ -226,6 +226,16 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument(
         "--figures", type=Path, help="directory for the figures (path, steering, drive)"
     )
+    plan.add_argument(
+        "--cache",
+        type=Path,
+        nargs="?",
+        const=_DEFAULT_CACHE,
+        default=None,
+        metavar="DIR",
+        help="keep built solvers of pose tasks in DIR for the next run (without DIR: "
+        "~/.cache/icmplan; entries are tens of MB)",
+    )
     plan.set_defaults(func=_cmd_plan)
 
     bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
@@ -277,6 +287,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+_DEFAULT_CACHE = Path("~/.cache/icmplan (default)")
+
+
+def _cache_dir(path: Path) -> Path:
+    """--cache DIR, or the default cache directory for a bare --cache."""
+    from icmplan.planner import default_cache_dir
+
+    return default_cache_dir() if path == _DEFAULT_CACHE else path
+
+
 def _cmd_plan(args: argparse.Namespace) -> int:
     from icmplan.planner import plan
     from icmplan.runfile import check_writable, format_summary, write_summary_json
@@ -299,7 +319,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             check_writable(path)
     progress = Progress(f"plan {scenario.name} (solves)", delay=0.0)
     try:
-        result = plan(platform, scenario, progress=progress)
+        cache = None if args.cache is None else _cache_dir(args.cache)
+        result = plan(platform, scenario, progress=progress, cache=cache)
     finally:
         progress.close()
     summary = result.summary()
@@ -399,12 +420,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     scenario = _at_rest(_scenario(args), platform)
     _check_out(args.out)
     plan = None
+    ref = None
     if args.reference is not None:
+        from icmplan.planner import reference
         from icmplan.runfile import load_run
 
         if args.controller != "mpc":
             raise InputError("--reference: only the mpc controller follows a plan")
         plan = load_run(args.reference)
+        ref = reference(plan)  # the plan's start pose: the run is placed in its frame
     elif scenario.is_pose_task:
         raise InputError(
             f"{args.scenario}: a [poses] task has no commands to simulate; "
@@ -442,6 +466,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         )
     finally:
         progress.close()
+    if ref is not None:  # simulated from the origin: into the plan's world frame
+        run = ref.place(run)
     summary = summarize(run)
     if args.out is not None:
         _save_run(run, args.out, platform, args.stamp)
@@ -450,9 +476,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     print(format_summary([(args.controller, summary)]))
     if plan is not None:
         gap = np.asarray(run.pose[-1]) - np.asarray(plan.pose[-1])
+        dh = (float(gap[2]) + np.pi) % (2 * np.pi) - np.pi
         print(
             f"final pose vs plan: {1e3 * float(np.hypot(gap[0], gap[1])):.2f} mm, "
-            f"{1e3 * abs(float(gap[2])):.2f} mrad"
+            f"{1e3 * abs(dh):.2f} mrad"
         )
     return 0
 
