@@ -218,6 +218,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--options", default=",".join(OPTIONS), help="comma-separated labels")
     ap.add_argument("--no-dompc", action="store_true", help="skip the do-mpc reference")
     ap.add_argument("--quick", action="store_true", help="horizon 5, 20 steps, ipopt only")
+    ap.add_argument(
+        "--acados-python",
+        help="python of a venv with comma-deps-acados: add acados' rows (scripts/bench_acados.py)",
+    )
     args = ap.parse_args(argv)
     if args.quick:
         args.horizons, args.steps, args.options = [5], 20, "ipopt"
@@ -238,6 +242,10 @@ def main(argv: list[str] | None = None) -> int:
             rows.append((label, run_icmplan(p, cmds, n, OPTIONS[label])))
         if ref is not None:
             rows.append(("do-mpc", ref))
+        if args.acados_python or not args.quick:  # acados' rows, same stream (bench_acados.py)
+            import bench_acados
+
+            rows += bench_acados.compare(args.acados_python, p, cmds, n)
         for label, r in rows:
             p50, p95, p99, mx = stats(r["ms"])
             if ref is not None:
