@@ -58,13 +58,15 @@ from icmplan.controllers.mpc import MPCSettings  # noqa: E402
 from icmplan.ocp import HPIPM_DEFAULTS, OCP, RTI_TOL, Guess, OCPSpec  # noqa: E402
 from icmplan.state import WheelState  # noqa: E402
 
-#: label -> (wrapper, acados nlp_solver_type). ``SQP1`` is acados' SQP capped at one iteration:
-#: like icmplan's ``rti`` (sqpmethod, ``max_iter`` 1) it returns without a QP when the shifted
-#: plan already meets the tolerances, where SQP_RTI always solves one.
+#: label -> (wrapper, acados nlp_solver_type). SQP_RTI always solves one QP; icmplan's ``rti``
+#: (sqpmethod, ``max_iter`` 1) returns without one when the shifted plan (with its shifted
+#: multipliers) already meets the tolerances. acados' SQP capped at one iteration would do that
+#: too, but its test uses its own inequality slacks and multipliers, which a shift of the plan
+#: does not make consistent (tried: stationarity ~5e-4, slack residual ~0.2 after shifting
+#: pi, lam and t): no step started converged, so that variant was dropped.
 VARIANTS: dict[str, tuple[str, str]] = {
     "ac-rti-cy": ("cython", "SQP_RTI"),
     "ac-rti-ct": ("ctypes", "SQP_RTI"),
-    "ac-sqp1-cy": ("cython", "SQP1"),
     "ac-sqp-cy": ("cython", "SQP"),
 }
 #: HPIPM's initial barrier parameter: icmplan's (HPIPM_DEFAULTS["mu0"]).
@@ -286,14 +288,14 @@ def build_solver(sm: StageModel, n: int, dt: float, label: str, workdir: Path) -
     # steps of the stream, 1 on 3 (the Gauss-Newton Hessian is only semidefinite).
     o.qp_solver_ric_alg = int(os.environ.get("ACADOS_RIC_ALG", 1))
     o.qp_solver_cond_ric_alg = o.qp_solver_ric_alg
-    o.nlp_solver_type = "SQP" if nlp_type == "SQP1" else nlp_type
+    o.nlp_solver_type = nlp_type
     o.print_level = 0
-    if nlp_type in ("SQP", "SQP1"):
-        o.nlp_solver_max_iter = 1 if nlp_type == "SQP1" else SQP_MAX_ITER
+    if nlp_type == "SQP":
+        o.nlp_solver_max_iter = SQP_MAX_ITER
         o.nlp_solver_tol_stat = SQP_TOL_DU
         o.nlp_solver_tol_eq = SQP_TOL_PR
         o.nlp_solver_tol_ineq = SQP_TOL_PR
-        o.nlp_solver_tol_comp = SQP_TOL_PR
+        o.nlp_solver_tol_comp = SQP_TOL_DU  # sqpmethod has no complementarity test
     ocp.code_export_directory = str(workdir / name)
     json_file = str(workdir / f"{name}.json")
     for key, val in QP_TOL.items():
