@@ -570,13 +570,15 @@ def run_icmplan_rec(ocp: OCP, cmds: np.ndarray) -> dict[str, np.ndarray]:
     p = ocp.spec.platform
     state = WheelState.at_rest(p)
     guess = None
-    rec: dict[str, list[Any]] = {k: [] for k in ("ms", "its", "x0", "plan")}
+    rec: dict[str, list[Any]] = {k: [] for k in ("ms", "its", "x0", "plan", "qp")}
     fails = 0
     for k in range(len(cmds)):
         win = window(cmds, k, ocp.horizon)
         res = ocp.solve(state, win, guess)
         rec["ms"].append(res.solve_ms)
         rec["its"].append(res.iterations)
+        # sqpmethod's own count: 0 = the shifted plan was converged, no QP solved this step
+        rec["qp"].append(int(ocp._buf.stats().get("iter_count", 1)) > 0)
         rec["x0"].append(np.concatenate([state.steer, state.steer_rate, state.speed]))
         rec["plan"].append(res.guess.x.copy())
         fails += not res.success
@@ -685,6 +687,13 @@ def compare(
             f"{acc['dsteer']:8.1e} {acc['dspeed']:8.1e}",
             flush=True,
         )
+        if "qp" in rs[0]:
+            qp = np.concatenate([r["ms"][r["qp"]] for r in rs])
+            q50, q99, qmx = stats(qp)
+            print(
+                f"  {'  with a QP':14s} {q50:7.3f} {q99:7.3f} {qmx:7.3f}   ({len(qp)} of "
+                f"{len(ms)} steps; the others start converged and solve no QP)"
+            )
         fails = sum(int(r["fails"]) for r in rs)
         rows.append(
             (lab, {"ms": ms, "its": np.concatenate([r["its"] for r in rs]), "fails": fails})
