@@ -4,7 +4,8 @@ The anchor for the MPC's speed (issue 16, item 3). The acados problem is *derive
 icmplan's own OCP, not rewritten: :func:`stage_model` builds :class:`icmplan.ocp.OCP` for the
 MPC's settings (``MPCSettings(solver="rti")``) with ``casadi.nlpsol`` replaced by a placeholder
 of its signature, and takes one stage of the captured NLP -- its dynamics, path constraints and
-bounds, cost and Gauss-Newton Hessian (the ``hess_lag`` the fast option gives sqpmethod) -- as
+bounds, cost, and Gauss-Newton Hessian (from the ``hess_lag`` the fast option gives sqpmethod,
+of a one- and a two-stage capture: :func:`_gauss_newton`) -- as
 the acados model (discrete dynamics, ``con_h_expr``, an EXTERNAL cost with that Hessian as its
 custom Hessian). So a change to the OCP's constraints, cost or weights reaches the acados
 problem without an edit here; a change to its *layout* (decision vector per stage
