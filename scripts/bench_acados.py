@@ -290,6 +290,7 @@ def build_solver(sm: StageModel, n: int, dt: float, label: str, workdir: Path) -
     o.qp_solver_ric_alg = int(os.environ.get("ACADOS_RIC_ALG", 1))
     o.qp_solver_cond_ric_alg = o.qp_solver_ric_alg
     o.nlp_solver_type = nlp_type
+    o.levenberg_marquardt = float(os.environ.get("ACADOS_LM", 0.0))
     o.print_level = 0
     if nlp_type == "SQP":
         o.nlp_solver_max_iter = SQP_MAX_ITER
