@@ -35,10 +35,12 @@ states (IPOPT is in our CasADi, not in acados').
 from __future__ import annotations
 
 import argparse
+import atexit
 import ctypes
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -475,7 +477,10 @@ def main(argv: list[str] | None = None) -> int:
     for v in labels:
         if v not in VARIANTS:
             raise SystemExit(f"unknown variant {v!r}; known: {', '.join(VARIANTS)}")
-    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="icmplan_acados_")).resolve()
+    if args.workdir is None:  # a private build directory, removed at exit
+        args.workdir = tempfile.mkdtemp(prefix="icmplan_acados_")
+        atexit.register(shutil.rmtree, args.workdir, ignore_errors=True)
+    workdir = Path(args.workdir).resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     loops = setup(labels, args.horizon, workdir)
     if args.serve:
