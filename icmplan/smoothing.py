@@ -92,6 +92,7 @@ import numpy as np
 import ruckig
 
 from icmplan.kinematics import estimate_twist, twist_to_icm
+from icmplan.limits import clip_setpoints
 from icmplan.platform import Platform
 from icmplan.state import Setpoint, WheelState
 
@@ -101,6 +102,7 @@ __all__ = [
     "IcmSource",
     "RuckigSmoother",
     "SmoothingSettings",
+    "STEP_MS_WINDOW",
     "SmoothingStats",
     "Synchronize",
     "jerk_limited_step",
@@ -139,6 +141,16 @@ _RTOL = 1e-9
 #: Target velocities and accelerations are clipped a hair inside the limits so that Ruckig's
 #: own validation (which rounds differently) never rejects them.
 _INSIDE = 1.0 - 1e-12
+#: Working limits (RuckigSmoother._grow_limits): velocity this many times the largest rate
+#: asked, acceleration and jerk this many times the previous one per period, and a floor of the
+#: velocity limit (rad/s, m/s) before anything moved.
+_SCALE_V = 4.0
+_SCALE_T = 2.0
+_SCALE_FLOOR = 1e-6
+#: How many of the latest step times :attr:`RuckigSmoother.stats` keeps (``step_ms``): a ring
+#: buffer of fixed size, so a smoother running for days holds constant memory; count, mean and
+#: maximum run over every step since ``reset``.
+STEP_MS_WINDOW = 1 << 14
 
 
 @dataclass(frozen=True)
@@ -206,8 +218,14 @@ class SmoothingStats:
         Ruckig's last result (``"Working"``, ``"Finished"``) or ``"fallback"``.
     last_error : str
         Message of the last Ruckig failure ("" if none).
-    step_ms : ndarray, shape (steps,)
-        Wall time of each ``step``, ms.
+    clipped : int
+        Steps whose output the final clip (:func:`icmplan.limits.clip_setpoints`) changed:
+        the drive-motor bound with its compensation, which Ruckig does not know, or an output
+        beyond a limit.
+    step_ms : ndarray, shape (min(steps, STEP_MS_WINDOW),)
+        Wall time of each of the latest ``step`` calls, ms, oldest first.
+    step_ms_mean, step_ms_max : float
+        Mean and maximum wall time over every step since ``reset``, ms (0 before any).
     """
 
     steps: int = 0
@@ -218,14 +236,17 @@ class SmoothingStats:
     hold_steps: int = 0
     last_result: str = ""
     last_error: str = ""
+    clipped: int = 0
     step_ms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    step_ms_mean: float = 0.0
+    step_ms_max: float = 0.0
 
     def __repr__(self) -> str:
         med = float(np.median(self.step_ms)) if self.step_ms.size else float("nan")
         return (
             f"SmoothingStats(steps={self.steps}, replans={self.replans}, "
             f"ruckig_errors={self.ruckig_errors}, unsynchronized={self.unsynchronized}, "
-            f"fallbacks={self.fallbacks}, hold_steps={self.hold_steps}, "
+            f"fallbacks={self.fallbacks}, hold_steps={self.hold_steps}, clipped={self.clipped}, "
             f"last_result={self.last_result!r}, step_ms_median={med:.4f})"
         )
 
@@ -274,6 +295,15 @@ class _Group:
             i for i, c in enumerate(interfaces) if c == ruckig.ControlInterface.Velocity
         ]
         # Braking-invariant bound on |a|·|a| / (2·j_max): checked on the output.
+        self.inv2j = [0.5 / j for j in jmax]
+
+    def set_limits(self, vmax: list[float], amax: list[float], jmax: list[float]) -> None:
+        inp = self.inp
+        inp.max_velocity = vmax
+        inp.max_acceleration = amax
+        inp.max_jerk = jmax
+        self.vmax = vmax
+        self.amax = amax
         self.inv2j = [0.5 / j for j in jmax]
 
     def set_current(self, p: list[float], v: list[float], a: list[float]) -> None:
@@ -374,9 +404,19 @@ class RuckigSmoother:
         w = platform.n_wheels
         self._w = w
         self._dt = platform.dt
+        # The platform's limits; Ruckig is given the working limits _vmax, _amax, _jmax
+        # (_working_limits: never above these, capped to the scale of the setpoints).
+        self._limits = (
+            (lim.steer_rate, lim.steer_accel, lim.steer_jerk),
+            (lim.drive_speed, lim.drive_accel, lim.drive_jerk),
+        )
         self._vmax = [lim.steer_rate] * w + [lim.drive_speed] * w
         self._amax = [lim.steer_accel] * w + [lim.drive_accel] * w
         self._jmax = [lim.steer_jerk] * w + [lim.drive_jerk] * w
+        self._scale = [0.0, 0.0]  # largest steering rate and |speed| asked since reset
+        self._limits_set = False
+        self._rr = (platform.radii * platform.comp_factors).tolist()
+        self._motor_max = lim.drive_speed * _INSIDE
         pos, vel = ruckig.ControlInterface.Position, ruckig.ControlInterface.Velocity
         ifaces = [pos] * w + [vel] * w
         if cfg.synchronize == "none":
@@ -411,7 +451,7 @@ class RuckigSmoother:
         # Raw setpoints of the last three periods, oldest first.
         self._raw_steer: list[list[float]] = [[0.0] * w] * 3
         self._raw_speed: list[list[float]] = [[0.0] * w] * 3
-        self._step_ms: list[float] = []
+        self._ms = np.zeros(STEP_MS_WINDOW)
         self._reset_stats()
 
     # ------------------------------------------------------------------ interface
@@ -434,8 +474,18 @@ class RuckigSmoother:
             hold_steps=self._holds,
             last_result=self._last_result,
             last_error=self._last_error,
-            step_ms=np.array(self._step_ms),
+            clipped=self._clipped,
+            step_ms=self._step_ms_window(),
+            step_ms_mean=self._ms_sum / self._steps if self._steps else 0.0,
+            step_ms_max=self._ms_max,
         )
+
+    def _step_ms_window(self) -> np.ndarray:
+        n, k = self._steps, STEP_MS_WINDOW
+        if n <= k:
+            return self._ms[:n].copy()
+        i = n % k
+        return np.concatenate([self._ms[i:], self._ms[:i]])
 
     def reset(self, state: WheelState) -> None:
         """Start from the measured ``state`` (steering acceleration taken as 0).
@@ -450,6 +500,14 @@ class RuckigSmoother:
         accel = _as_list(state.speed_rate, w, "state.speed_rate")
         if not all(map(math.isfinite, steer + rate + speed + accel)):
             raise ValueError("RuckigSmoother.reset: the wheel state must be finite")
+        self._scale = [0.0, 0.0]
+        self._limits_set = False
+        # The drive's acceleration counts as the speed it adds in one period, so that the
+        # reset state is one the working limits can brake from.
+        self._grow_limits(
+            max(map(abs, rate)),
+            max(abs(x) + abs(y) * self._dt for x, y in zip(speed, accel, strict=True)),
+        )
         vs, vd = self._vmax[0], self._vmax[w]
         p = list(steer) + [0.0] * w
         v = [_clip(x, vs) for x in rate] + [_clip(x, vd) for x in speed]
@@ -458,6 +516,9 @@ class RuckigSmoother:
             for i in range(w)
         ]
         self._set_state(p, v, a)
+        self._out_steer = np.array(steer)
+        self._out_rate = np.array(v[:w])
+        self._out_speed = np.array(v[w:])
         dt = self._dt
         self._raw_steer = [
             [s - j * r * dt for s, r in zip(steer, v[:w], strict=True)] for j in (2, 1, 0)
@@ -483,8 +544,9 @@ class RuckigSmoother:
         Setpoint
             ``steer`` and ``speed`` smoothed; ``icm`` per ``settings.icm``; ``mode`` and
             ``solve_ms`` of the controller; ``info`` the controller's plus ``"smoothing"``:
-            ``{"result", "duration", "replan", "fallback", "hold", "ms"}`` (``duration``: s
-            until the planned trajectory reaches the target).
+            ``{"result", "duration", "replan", "fallback", "hold", "clipped", "ms"}``
+            (``duration``: s until the planned trajectory reaches the target; ``clipped``: the
+            final clip changed the output, see :attr:`SmoothingStats.clipped`).
         """
         if not self._ready:
             raise RuntimeError("RuckigSmoother.step called before reset")
@@ -500,6 +562,11 @@ class RuckigSmoother:
                 self._raw_steer = [steer] * 3
                 self._raw_speed = [speed] * 3
                 self._was_holding = False
+            last = self._raw_steer[2]
+            self._grow_limits(
+                max(abs(a - b) for a, b in zip(steer, last, strict=True)) / self._dt,
+                max(map(abs, speed)),
+            )
             result, duration, replan = self._advance(*self._targets(steer, speed))
             rs, rv = self._raw_steer, self._raw_speed
             self._raw_steer = [rs[1], rs[2], steer]
@@ -510,32 +577,102 @@ class RuckigSmoother:
             self._was_holding = True
             result, duration = self._hold_step()
         self._last_result = result
-        new_steer = np.array(self._p[:w])
-        new_speed = np.array(self._v[w:])
+        clipped = self._clipped
+        new_steer, new_speed = self._final_clip(np.array(self._p[:w]), np.array(self._v[w:]))
+        clipped = self._clipped > clipped
         icm = np.asarray(setpoint.icm, dtype=float)
         if self.settings_.icm == "estimate":
             icm = _estimate_icm(self.platform, new_steer, new_speed, icm)
         info = dict(setpoint.info)
         ms = (time.perf_counter() - t0) * 1e3
-        self._step_ms.append(ms)
+        self._ms[(self._steps - 1) % STEP_MS_WINDOW] = ms
+        self._ms_sum += ms
+        self._ms_max = max(self._ms_max, ms)
         info["smoothing"] = {
             "result": result,
             "duration": duration,
             "replan": replan,
             "fallback": result == "fallback",
             "hold": hold,
+            "clipped": clipped,
             "ms": ms,
         }
         return Setpoint(new_steer, new_speed, icm, setpoint.mode, setpoint.solve_ms, info)
 
     # ------------------------------------------------------------------ internals
+    def _grow_limits(self, rate_scale: float, speed_scale: float) -> None:
+        """Raise the working limits to the scale of the setpoints seen (never above the
+        platform's): rate ``_SCALE_V`` times the largest steering rate (or speed) asked since
+        ``reset``, acceleration ``_SCALE_T/dt`` times that, jerk ``_SCALE_T/dt`` times the
+        acceleration.
+
+        Ruckig fails (and our fallback misses by far) when its limits are many orders of
+        magnitude beyond the motion it plans in one period: steering rate 1e3, acceleration
+        1e6, jerk 1e9 gave 86 errors and 931 m/s wheel speeds for a 0.3 m/s command. The
+        working limits stay at least 4× above what any stream within the platform's limits
+        needs, so they change nothing where those bind; they only grow, so Ruckig's state
+        stays within them.
+        """
+        grown = False
+        for k, x in enumerate((rate_scale, speed_scale)):
+            if math.isfinite(x) and x > self._scale[k]:
+                self._scale[k] = x
+                grown = True
+        if not grown and self._limits_set:
+            return
+        self._limits_set = True
+        w, dt = self._w, self._dt
+        eff = []
+        for (vl, al, jl), x in zip(self._limits, self._scale, strict=True):
+            v = min(vl, max(_SCALE_V * x, _SCALE_FLOOR))
+            a = min(al, _SCALE_T * v / dt)
+            j = min(jl, _SCALE_T * a / dt)
+            eff.append((v, a, j))
+        (vs, as_, js), (vd, ad, jd) = eff
+        self._vmax = [vs] * w + [vd] * w
+        self._amax = [as_] * w + [ad] * w
+        self._jmax = [js] * w + [jd] * w
+        for g in self._groups:
+            sl = g.dofs
+            g.set_limits(self._vmax[sl], self._amax[sl], self._jmax[sl])
+        self._hold.set_limits(self._vmax, self._amax, self._jmax)
+
     def _reset_stats(self) -> None:
         self._steps = self._replans = self._errors = 0
         self._unsync = self._fallbacks = self._holds = 0
         self._last_result = ""
         self._last_error = ""
-        self._step_ms = []
+        self._ms_sum = self._ms_max = 0.0
+        self._clipped = 0
         self._was_holding = False
+
+    def _final_clip(self, steer: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The output through :func:`icmplan.limits.clip_setpoints` from the previous output
+        (what the wheel modules, executing it exactly, measure); where that changes it, Ruckig
+        continues from the clipped state."""
+        w, dt = self._w, self._dt
+        prev = WheelState(self._out_steer, self._out_rate, self._out_speed, np.zeros(w))
+        cs, cv = clip_setpoints(self.platform, prev, steer, speed, _RTOL)
+        if not (np.array_equal(cs, steer) and np.array_equal(cv, speed)):
+            self._clipped += 1
+            rate = (cs - self._out_steer) / dt
+            acc = np.clip((rate - self._out_rate) / dt, -self._amax[0], self._amax[0])
+            dacc = (cv - self._out_speed) / dt
+            p = cs.tolist() + self._p[w:]
+            v = rate.tolist() + cv.tolist()
+            a = [
+                _consistent_accel(rate[i], float(acc[i]), self._vmax[0], self._jmax[0])
+                for i in range(w)
+            ] + [
+                _consistent_accel(
+                    cv[i], _clip(float(dacc[i]), self._amax[w]), self._vmax[w], self._jmax[w]
+                )
+                for i in range(w)
+            ]
+            self._set_state(p, v, a)
+        self._out_rate = (cs - self._out_steer) / dt
+        self._out_steer, self._out_speed = cs, cv
+        return cs.copy(), cv.copy()
 
     def _set_state(self, p: list[float], v: list[float], a: list[float]) -> None:
         self._p, self._v, self._a = p, v, a
@@ -609,6 +746,16 @@ class RuckigSmoother:
                 acc = (3.0 * e2 - e1) * 0.5 * idt
             vel = speed[i]
             vel = vd_in if vel > vd_in else (-vd_in if vel < -vd_in else vel)
+            rr = self._rr[i]
+            if rr != 0.0:
+                # The drive motor's bound with its compensation (SPEC §2), which Ruckig does
+                # not know: at the steering rate now and at the target's, so the final clip
+                # rarely has to act.
+                motor = self._motor_max
+                hi = min(motor - rr * self._v[i], motor - rr * v_t[i])
+                lo = max(-motor - rr * self._v[i], -motor - rr * v_t[i])
+                if lo <= hi:
+                    vel = hi if vel > hi else (lo if vel < lo else vel)
             room = vd - (vel if vel >= 0.0 else -vel)
             lim = math.sqrt(2.0 * jd * room) * _INSIDE if room > 0.0 else 0.0
             lim = ad_in if lim > ad_in else lim

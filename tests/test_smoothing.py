@@ -57,11 +57,19 @@ def run_stream(
 
 
 def assert_within_limits(
-    platform: Platform, steer: np.ndarray, speed: np.ndarray, state: WheelState
+    platform: Platform,
+    steer: np.ndarray,
+    speed: np.ndarray,
+    state: WheelState,
+    out: list[Setpoint] | None = None,
 ) -> None:
     """Finite differences on the dt grid, with the reset state's history prepended, within
     every velocity, acceleration and jerk limit (relative slack RTOL, plus rounding of the
-    differences: a few ulps of the angles divided by dt³)."""
+    differences: a few ulps of the angles divided by dt³).
+
+    Where the smoother's final clip acted (``out[k].info["smoothing"]["clipped"]``: the drive
+    motor's bound with its compensation, which Ruckig does not know, binds), the hard limits
+    win over the jerk bound: the jerks of that row and the two after it are not checked."""
     lim = platform.limits
     dt = platform.dt
     assert np.all(np.isfinite(steer)) and np.all(np.isfinite(speed))
@@ -77,6 +85,12 @@ def assert_within_limits(
         (np.diff(v, axis=0) / dt, lim.drive_accel, 2e-15 / dt),
         (np.diff(v, 2, axis=0) / dt**2, lim.drive_jerk, 4e-15 / dt**2),
     ]
+    if out is not None:
+        hit = np.array([bool(o.info.get("smoothing", {}).get("clipped")) for o in out], float)
+        # Row j of a jerk check involves output rows j−3..j.
+        free = np.convolve(hit, np.ones(4))[: len(hit)] == 0
+        checks[2] = (checks[2][0][free], *checks[2][1:])
+        checks[5] = (checks[5][0][free], *checks[5][1:])
     for i, (x, bound, rounding) in enumerate(checks):
         worst = float(np.max(np.abs(x))) if x.size else 0.0
         assert worst <= bound * (1 + RTOL) + rounding, (i, worst, bound)
@@ -132,11 +146,11 @@ def test_random_streams_with_steps_and_nan_stay_within_every_limit(seed: int) ->
     steer, speed = random_stream(rng, platform.n_wheels, 300)
     sync = ("time", "none", "phase", "time_if_necessary", "time", "time")[seed]
     grouping = "split" if seed == 5 else "joint"
-    out_s, out_v, sm, _ = run_stream(
+    out_s, out_v, sm, out = run_stream(
         platform, steer, speed, SmoothingSettings(synchronize=sync, grouping=grouping)
     )
     state = WheelState.at_rest(platform, np.where(np.isfinite(steer[0]), steer[0], 0.0))
-    assert_within_limits(platform, out_s, out_v, state)
+    assert_within_limits(platform, out_s, out_v, state, out)
     assert sm.stats.hold_steps == int(np.sum(~np.all(np.isfinite(steer), axis=1)))
 
 
@@ -166,7 +180,7 @@ def test_property_limits_hold_from_any_starting_state(
     state = WheelState(
         np.zeros(w), np.full(w, state_rate), np.full(w, state_speed), np.full(w, state_accel)
     )
-    out_s, out_v, _, _ = run_stream(COB, steer, speed, state=state)
+    out_s, out_v, _, out = run_stream(COB, steer, speed, state=state)
     # The history the smoother starts from: the clipped state.
     lim = COB.limits
     v0 = float(np.clip(state_speed, -lim.drive_speed, lim.drive_speed))
@@ -179,7 +193,7 @@ def test_property_limits_hold_from_any_starting_state(
         np.full(w, a0),
     )
     # Steering acceleration starts at 0 after reset; prepend that history.
-    assert_within_limits(COB, out_s, out_v, start)
+    assert_within_limits(COB, out_s, out_v, start, out)
 
 
 def scenario_commands(path: Path) -> tuple[np.ndarray, Any] | None:
@@ -458,7 +472,15 @@ def test_setpoint_fields_icm_and_info() -> None:
         sm.step(Setpoint(steer[k], speed[k], icm_in, Mode.FALLBACK, 1.5, {"x": 1}), state)
     out = sm.step(Setpoint(steer[-1], speed[-1], signed, Mode.FALLBACK, 1.5, {"x": 1}), state)
     assert out.mode == Mode.FALLBACK and out.solve_ms == 1.5 and out.info["x"] == 1
-    assert set(out.info["smoothing"]) == {"result", "duration", "replan", "fallback", "hold", "ms"}
+    assert set(out.info["smoothing"]) == {
+        "result",
+        "duration",
+        "replan",
+        "fallback",
+        "hold",
+        "clipped",
+        "ms",
+    }
     assert out.icm[0] < 0  # the controller's sign of rho is kept
     np.testing.assert_allclose(icm_to_twist(out.icm, COB.d_max), twists[-1], atol=1e-9)
 

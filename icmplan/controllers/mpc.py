@@ -34,6 +34,7 @@ import numpy as np
 
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
+from icmplan.limits import clip_setpoints
 from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights, ipopt_receding
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
@@ -375,24 +376,10 @@ class MPCController:
         """Setpoints clipped exactly to the limits relative to the measured state.
 
         For an optimiser step this moves them by at most the solver's tolerance; for the
-        fallback it is what keeps the PID's setpoints feasible.
+        fallback it is what keeps the PID's setpoints feasible (:func:`icmplan.limits.clip_setpoints`,
+        the drive-motor bound with its compensation included).
         """
-        lim = self.platform.limits
-        dt = self.platform.dt
-        r0 = np.asarray(state.steer_rate, float)
-        rate = (np.asarray(steer, float) - state.steer) / dt
-        lo = np.maximum(r0 - lim.steer_accel * dt, -lim.steer_rate)
-        hi = np.minimum(r0 + lim.steer_accel * dt, lim.steer_rate)
-        rate = np.clip(rate, lo, np.maximum(lo, hi))
-        new_steer = state.steer + rate * dt
-        v0 = np.asarray(state.speed, float)
-        vlo = np.maximum(v0 - lim.drive_accel * dt, -lim.drive_speed)
-        vhi = np.minimum(v0 + lim.drive_accel * dt, lim.drive_speed)
-        new_speed = np.clip(np.asarray(speed, float), vlo, np.maximum(vlo, vhi))
-        # The drive motor's limit includes the compensation of the steering rate (SPEC §2).
-        comp = self.platform.radii * self.platform.comp_factors * rate
-        new_speed = np.clip(new_speed, -lim.drive_speed - comp, lim.drive_speed - comp)
-        return new_steer, new_speed
+        return clip_setpoints(self.platform, state, steer, speed)
 
     def _fallback(self, t: float, command: np.ndarray, state: WheelState) -> Setpoint:
         sp = self.pid.step(t, command, state)
