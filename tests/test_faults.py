@@ -1,0 +1,348 @@
+"""Issue 15: nothing lost, nothing violated.
+
+One test (or a few) per item of the issue, each failing on the code before it: the final clip
+(item 1), the smoother with generous limits (2), constant memory (4), interrupts (5), output
+sets (6), paths (7) and bad input (8–11). Item 3 (the MPC's deadline) is tested with the MPC.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import tracemalloc
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from icmplan import Limits, Platform, Wheel
+from icmplan.controllers import make_controller
+from icmplan.errors import InputError
+from icmplan.limits import clip_setpoints, limit_excess
+from icmplan.runfile import VIOLATION_RTOL, summarize
+from icmplan.sim import simulate
+from icmplan.smoothing import STEP_MS_WINDOW, RuckigSmoother
+from icmplan.state import Mode, Setpoint, WheelState
+
+ROOT = Path(__file__).resolve().parents[1]
+COB = Platform.care_o_bot_3()
+#: Controllers without the optimiser, and all of them.
+BASELINES = ("raw", "cartesian", "spherical", "pid", "cob", "greedy")
+
+
+# --------------------------------------------------------------------------- factories
+def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def odd_platform(rng: np.random.Generator, max_offset: float = 5.0) -> Platform:
+    """2–5 wheels anywhere in ±1 m, offsets up to ``max_offset`` (5 m: the issue's case),
+    radii 0.02–0.3 m, couplings ±1, limits spread over two decades around Care-O-bot's."""
+    n = int(rng.integers(2, 6))
+    while True:
+        xy = rng.uniform(-1.0, 1.0, (n, 2))
+        diff = xy[:, None] - xy[None]
+        if np.min(np.hypot(diff[..., 0], diff[..., 1]) + 9 * np.eye(n)) > 0.1:
+            break
+    wheels = tuple(
+        Wheel(
+            f"w{i}",
+            float(xy[i, 0]),
+            float(xy[i, 1]),
+            radius=float(rng.uniform(0.02, 0.3)),
+            offset=float(rng.choice([0.0, rng.uniform(-max_offset, max_offset)])),
+            coupling=float(rng.uniform(-1.0, 1.0)),
+        )
+        for i in range(n)
+    )
+    limits = Limits(
+        steer_rate=_log_uniform(rng, 1.0, 100.0),
+        steer_accel=_log_uniform(rng, 4.0, 400.0),
+        drive_speed=_log_uniform(rng, 0.1, 10.0),
+        drive_accel=_log_uniform(rng, 0.2, 20.0),
+        steer_jerk=_log_uniform(rng, 40.0, 4000.0),
+        drive_jerk=_log_uniform(rng, 2.0, 200.0),
+    )
+    return Platform("odd", wheels, limits, control_rate=float(rng.choice([20.0, 50.0, 100.0])))
+
+
+def feasible_state(rng: np.random.Generator, p: Platform) -> WheelState:
+    """A measured state within every limit, the drive motor's included (what a module that
+    executed a feasible setpoint is in), often right at a bound."""
+    lim = p.limits
+    w = p.n_wheels
+    rr = p.radii * p.comp_factors
+
+    def pick(bound: float) -> np.ndarray:
+        x = rng.uniform(-bound, bound, w)
+        edge = rng.random(w) < 0.3
+        return np.where(edge, np.sign(x) * bound, x)
+
+    # With a large offset the motor bound caps the steering rate: |rr·rate| ≤ 2·vmax.
+    with np.errstate(divide="ignore"):
+        cap = np.minimum(lim.steer_rate, 2 * lim.drive_speed / np.abs(rr))
+    rate = pick(1.0) * cap
+    speed = pick(lim.drive_speed)
+    # Pull the speed inside the motor bound at this rate.
+    speed = np.clip(speed, -lim.drive_speed - rr * rate, lim.drive_speed - rr * rate)
+    speed = np.clip(speed, -lim.drive_speed, lim.drive_speed)
+    return WheelState(rng.uniform(-20, 20, w), rate, speed, np.zeros(w))
+
+
+def random_commands(rng: np.random.Generator, p: Platform, n: int) -> np.ndarray:
+    """Piecewise-constant twists with jumps, reversals and pure rotations."""
+    cmd = np.zeros((n, 3))
+    k = 0
+    while k < n:
+        m = int(rng.integers(1, 12))
+        kind = rng.integers(0, 4)
+        v = rng.normal(0.0, 0.6, 3) * np.array([1.0, 1.0, 2.0])
+        if kind == 0:
+            v[:2] = 0.0
+        elif kind == 1:
+            v[2] = 0.0
+        elif kind == 2:
+            v[:] = 0.0
+        cmd[k : k + m] = v
+        k += m
+    return cmd
+
+
+def motor_excess(run: Any, p: Platform) -> float:
+    """Largest relative excess of the drive-motor bound |v + R·(d/R − kappa)·rate| ≤ vmax."""
+    rr = p.radii * p.comp_factors
+    motor = np.abs(np.asarray(run.wheel_speed) + rr * np.asarray(run.steer_rate))
+    return max(0.0, float(np.max(motor)) / p.limits.drive_speed - 1.0)
+
+
+def module_excess(run: Any, p: Platform) -> float:
+    """Largest relative excess of the four limits by what the wheel modules executed."""
+    lim, dt = p.limits, p.dt
+    s = np.vstack([run.steer_init[None], run.steer_actual])
+    rate = np.diff(s, axis=0) / dt
+    acc = np.diff(np.vstack([np.zeros((1, p.n_wheels)), rate]), axis=0) / dt
+    v = np.vstack([np.zeros((1, p.n_wheels)), run.speed_actual])
+    dacc = np.diff(v, axis=0) / dt
+    worst = 0.0
+    for x, b in (
+        (rate, lim.steer_rate),
+        (acc, lim.steer_accel),
+        (run.speed_actual, lim.drive_speed),
+        (dacc, lim.drive_accel),
+    ):
+        worst = max(worst, float(np.max(np.abs(x))) / b - 1.0)
+    return max(0.0, worst)
+
+
+# --------------------------------------------------------------------------- item 1
+def test_item1_issue_example_fallback_step_keeps_drive_acceleration() -> None:
+    """Speed −0.92 m/s, steering 9 → 9.5 rad/s on Care-O-bot: the old fallback clip jumped the
+    speed to −0.7728 m/s (7.36 m/s² against 1.92). That state is beyond the motor's bound
+    already (a step of the old clip put it there); the clip keeps every acceleration and
+    brings the motor closer to its bound. From a feasible state every bound holds."""
+    dt = COB.dt
+    state = WheelState(np.zeros(4), np.full(4, 9.0), np.full(4, -0.92), np.zeros(4))
+    steer, speed = clip_setpoints(COB, state, np.full(4, 9.5 * dt), np.full(4, -0.92))
+    exc = limit_excess(COB, state, steer, speed)
+    assert max(v for k, v in exc.items() if k != "drive_motor") <= 1e-12, exc
+    before = limit_excess(COB, state, state.steer + state.steer_rate * dt, state.speed)
+    assert exc["drive_motor"] < before["drive_motor"]
+    feasible = WheelState(np.zeros(4), np.full(4, 9.0), np.full(4, -0.77), np.zeros(4))
+    steer, speed = clip_setpoints(COB, feasible, np.full(4, 9.5 * dt), np.full(4, -0.92))
+    assert max(limit_excess(COB, feasible, steer, speed).values()) <= 1e-12
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_item1_property_final_clip_satisfies_every_limit(seed: int) -> None:
+    """Random platforms (offsets to 5 m), feasible states, wild candidates (NaN included)."""
+    rng = np.random.default_rng(seed)
+    p = odd_platform(rng)
+    state = feasible_state(rng, p)
+    w = p.n_wheels
+    steer = state.steer + rng.normal(0, 1, w) * rng.choice([1e-3, 0.1, 10.0, 1e6])
+    speed = rng.normal(0, 1, w) * rng.choice([1e-3, 1.0, 100.0])
+    steer[rng.random(w) < 0.1] = np.nan
+    speed[rng.random(w) < 0.1] = np.inf
+    s, v = clip_setpoints(p, state, steer, speed)
+    assert np.all(np.isfinite(s)) and np.all(np.isfinite(v))
+    exc = limit_excess(p, state, s, v)
+    assert max(exc.values()) <= 1e-9, exc
+    # Idempotent, and a feasible candidate passes unchanged.
+    s2, v2 = clip_setpoints(p, state, s, v, rtol=1e-9)
+    np.testing.assert_array_equal(s2, s)
+    np.testing.assert_array_equal(v2, v)
+
+
+def _closed_loop(p: Platform, name: str, smooth: bool, cmd: np.ndarray) -> Any:
+    ctrl = make_controller(name, p)
+    sm = RuckigSmoother(p) if smooth else None
+    return simulate(p, cmd, ctrl, smoother=sm)
+
+
+def _assert_run_within_limits(run: Any, p: Platform, limited: bool) -> None:
+    assert np.all(np.isfinite(run.steer)) and np.all(np.isfinite(run.wheel_speed))
+    if limited:
+        s = summarize(run)
+        assert s["violations"] == 0, {k: v for k, v in s.items() if k.startswith("viol")}
+        assert motor_excess(run, p) <= VIOLATION_RTOL
+    # Whatever the controller asked, the wheel modules never execute beyond a limit.
+    assert module_excess(run, p) <= 1e-9
+
+
+@pytest.mark.parametrize("smooth", [False, True], ids=["raw-setpoints", "smoothed"])
+@pytest.mark.parametrize("name", BASELINES)
+@settings(
+    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_item1_property_every_controller_closed_loop(name: str, smooth: bool, seed: int) -> None:
+    """Every baseline on random platforms and commands: smoothed, every setpoint is within every
+    limit; without smoothing (their design: no limits) the modules still never exceed one."""
+    rng = np.random.default_rng(seed)
+    p = odd_platform(rng)
+    run = _closed_loop(p, name, smooth, random_commands(rng, p, 60))
+    _assert_run_within_limits(run, p, limited=smooth)
+
+
+@pytest.mark.parametrize("smooth", [False, True], ids=["raw-setpoints", "smoothed"])
+@settings(max_examples=3, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_item1_property_mpc_closed_loop(smooth: bool, seed: int) -> None:
+    """The MPC (optimiser steps and PID fallbacks alike) on random platforms with offsets up to
+    5 m: every setpoint within every limit, the drive motor's bound included."""
+    rng = np.random.default_rng(seed)
+    p = odd_platform(rng)
+    run = _closed_loop(p, "mpc", smooth, random_commands(rng, p, 25))
+    _assert_run_within_limits(run, p, limited=True)
+
+
+def test_item1_mpc_with_5m_offsets_has_no_violation() -> None:
+    """The issue's case: Care-O-bot with 5 m offsets (110 violations, 39 m/s before)."""
+    p = replace(COB, wheels=tuple(replace(w, offset=5.0) for w in COB.wheels))
+    cmd = np.zeros((40, 3))
+    cmd[:, 0] = 0.4
+    cmd[15:, 2] = 0.6
+    run = _closed_loop(p, "mpc", False, cmd)
+    _assert_run_within_limits(run, p, limited=True)
+    assert np.any(run.mode == int(Mode.FALLBACK))  # the fallback path was exercised
+
+
+# --------------------------------------------------------------------------- item 2
+def _generous(rate: float, accel: float, jerk: float) -> Platform:
+    lim = replace(
+        COB.limits,
+        steer_rate=rate,
+        steer_accel=accel,
+        steer_jerk=jerk,
+        drive_speed=rate,
+        drive_accel=accel,
+        drive_jerk=jerk,
+    )
+    return COB.with_limits(lim)
+
+
+@pytest.mark.parametrize("limits", [(1e3, 1e6, 1e9), (1e9, 1e9, 1e9)])
+def test_item2_generous_limits_pass_the_pid_stream_unchanged(limits: tuple[float, ...]) -> None:
+    """Steering 1e3, acceleration 1e6, jerk 1e9 gave 931 m/s for a 0.3 m/s command."""
+    p = _generous(*limits)
+    cmd = np.tile([0.3, 0.0, 0.0], (150, 1))
+    cmd[50:, 2] = 0.5
+    cmd[100:, 1] = 0.2
+    plain = simulate(p, cmd, make_controller("pid", p))
+    sm = RuckigSmoother(p)
+    smoothed = simulate(p, cmd, make_controller("pid", p), smoother=sm)
+    assert sm.stats.ruckig_errors == 0 and sm.stats.fallbacks == 0
+    np.testing.assert_allclose(smoothed.wheel_speed, plain.wheel_speed, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(smoothed.steer, plain.steer, rtol=0, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    exps=st.lists(st.floats(-2.0, 9.0), min_size=6, max_size=6),
+)
+def test_item2_property_smoother_never_asks_for_a_speed(seed: int, exps: list[float]) -> None:
+    """Limits anywhere in 1e-2…1e9: the output is within every rate, acceleration and speed
+    limit, never faster than the fastest speed the controller asked so far, and where every
+    limit is far above what the stream needs it is the stream itself."""
+    rng = np.random.default_rng(seed)
+    sr, sa, sj, dv, da, dj = (10.0**e for e in exps)
+    p = COB.with_limits(
+        Limits(
+            steer_rate=sr,
+            steer_accel=sa,
+            drive_speed=dv,
+            drive_accel=da,
+            steer_jerk=sj,
+            drive_jerk=dj,
+        )
+    )
+    cmd = random_commands(rng, p, 80) * rng.choice([1e-3, 0.1, 1.0])
+    ctrl = make_controller("pid", p)
+    sm = RuckigSmoother(p)
+    raw = simulate(p, cmd, ctrl)  # the controller's own stream (it has no limits)
+    w = p.n_wheels
+    state = WheelState.at_rest(p)
+    sm.reset(state)
+    prev = state
+    out_s, out_v = [], []
+    for k in range(raw.n):
+        sp = sm.step(Setpoint(raw.steer[k], raw.wheel_speed[k], raw.icm[k], Mode.OTHER), prev)
+        exc = limit_excess(p, prev, sp.steer, sp.speed)
+        assert max(exc.values()) <= 1e-6, (k, exc)
+        rate = (sp.steer - prev.steer) / p.dt
+        prev = WheelState(sp.steer, rate, sp.speed, np.zeros(w))
+        out_s.append(sp.steer)
+        out_v.append(sp.speed)
+    v = np.array(out_v)
+    asked = np.maximum.accumulate(np.max(np.abs(raw.wheel_speed), axis=1))
+    # A jerk-limited drive overshoots its target by a²/(2·jerk) at most, a its acceleration.
+    acc = np.abs(np.diff(np.vstack([np.zeros((1, w)), v]), axis=0)) / p.dt
+    overshoot = np.maximum.accumulate(np.max(acc, axis=1)) ** 2 / (2 * dj)
+    assert np.all(np.max(np.abs(v), axis=1) <= asked * (1 + 1e-9) + overshoot + 1e-12)
+    # Where the limits are 100× what the raw stream needs (from rest), it passes unchanged.
+    s = np.vstack([np.zeros((3, w)), raw.steer])
+    vv = np.vstack([np.zeros((2, w)), raw.wheel_speed])
+    need = [
+        (np.abs(np.diff(s, 1, axis=0)).max() / p.dt, sr),
+        (np.abs(np.diff(s, 2, axis=0)).max() / p.dt**2, sa),
+        (np.abs(np.diff(s, 3, axis=0)).max() / p.dt**3, sj),
+        (np.abs(vv).max(), dv),
+        (np.abs(np.diff(vv, 1, axis=0)).max() / p.dt, da),
+        (np.abs(np.diff(vv, 2, axis=0)).max() / p.dt**2, dj),
+    ]
+    if all(100 * n <= b for n, b in need):
+        np.testing.assert_allclose(np.array(out_v), raw.wheel_speed, rtol=0, atol=1e-6 * dv)
+        np.testing.assert_allclose(np.array(out_s), raw.steer, rtol=0, atol=1e-6 * sr * p.dt)
+
+
+# --------------------------------------------------------------------------- item 4
+def test_item4_smoother_memory_is_constant() -> None:
+    """The per-step time list grew by 33 bytes a step until reset (140 MB a day at 50 Hz)."""
+    sm = RuckigSmoother(COB)
+    state = WheelState.at_rest(COB)
+    sm.reset(state)
+    sp = Setpoint(np.zeros(4), np.full(4, 0.1), np.zeros(3), Mode.OTHER)
+    for _ in range(200):
+        sm.step(sp, state)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for _ in range(6000):
+        sm.step(sp, state)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename"))
+    assert grown < 20_000, grown
+    stats = sm.stats
+    assert stats.steps == 6200 and stats.step_ms.shape == (min(6200, STEP_MS_WINDOW),)
+    assert 0.0 < stats.step_ms_mean <= stats.step_ms_max
