@@ -6,13 +6,14 @@ Exit status 0 on success, 2 on bad input with a one-line message naming the file
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from icmplan.errors import InputError
+from icmplan.errors import InputError, handle_interrupts, pending_interrupt
 
 __all__ = ["main"]
 
@@ -343,14 +344,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
-    try:
-        return func(args)
-    except InputError as exc:
-        print(f"icmplan: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("icmplan: interrupted", file=sys.stderr)
-        return 130
+    # SIGINT and SIGTERM: one line, exit 130/143, whatever was running (SPEC §8). Inside a
+    # CasADi solve the interrupt comes back as another exception; the recorded signal decides.
+    with handle_interrupts():
+        try:
+            return func(args)
+        except BaseException as exc:
+            signum = pending_interrupt()
+            if signum is None and isinstance(exc, KeyboardInterrupt):
+                signum = getattr(exc, "signum", int(signal.SIGINT))
+            if signum is not None:
+                print("icmplan: interrupted", file=sys.stderr)
+                return 128 + int(signum)
+            if isinstance(exc, InputError):
+                print(f"icmplan: error: {exc}", file=sys.stderr)
+                return 2
+            raise
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ that raises is reported as failed and does not take the others' results with it;
 
 from __future__ import annotations
 
+import ctypes
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -19,10 +21,17 @@ from pathlib import Path
 from typing import Any, Literal
 
 from icmplan import plots, sim
-from icmplan.controllers import make_controller
-from icmplan.errors import InputError
+from icmplan.controllers import CONTROLLER_NAMES, make_controller
+from icmplan.errors import InputError, check_interrupt, deferred_interrupts
 from icmplan.platform import Platform, load_platform
-from icmplan.runfile import Run, format_summary, summarize, write_summary_json
+from icmplan.runfile import (
+    Run,
+    apply_umask,
+    format_summary,
+    summarize,
+    write_atomically,
+    write_summary_json,
+)
 from icmplan.scenario import Scenario, load_scenario
 
 __all__ = ["FIGURES", "CompareResult", "ProgressFactory", "run_compare"]
@@ -111,12 +120,30 @@ class CompareResult:
 
 
 # --------------------------------------------------------------------------- output directory
+def _ours(name: str) -> bool:
+    """Whether a file in a results folder is one that :func:`run_compare` writes (or a
+    temporary file of an earlier, killed one)."""
+    return (
+        (name.endswith(".npz") and name[:-4] in CONTROLLER_NAMES)
+        or name in ("summary.json", "table.txt")
+        or name in FIGURES
+        or (name.startswith(".") and name.endswith(".tmp"))
+    )
+
+
 def _check_out_dir(out_dir: Path, names: Sequence[str]) -> None:
     """InputError unless ``out_dir`` is, or can be created as, a writable directory. Writes
-    nothing (a probe file is created and removed in the nearest existing ancestor)."""
+    nothing (a probe file is created and removed beside it, where the results are staged)."""
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: cannot write results: not a directory")
-    base = out_dir
+    if out_dir.is_dir():
+        for name in names:
+            target = out_dir / name
+            if target.is_dir():
+                raise InputError(f"{target}: cannot write results: is a directory")
+            if target.exists() and not os.access(target, os.W_OK):
+                raise InputError(f"{target}: cannot write results: permission denied")
+    base = out_dir.parent if str(out_dir.parent) else Path(".")
     while not base.exists():
         if base.parent == base:
             break
@@ -129,13 +156,6 @@ def _check_out_dir(out_dir: Path, names: Sequence[str]) -> None:
         raise InputError(f"{out_dir}: cannot write results ({exc.strerror})") from None
     os.close(fd)
     os.unlink(probe)
-    if out_dir.is_dir():
-        for name in names:
-            target = out_dir / name
-            if target.is_dir():
-                raise InputError(f"{target}: cannot write results: is a directory")
-            if target.exists() and not os.access(target, os.W_OK):
-                raise InputError(f"{target}: cannot write results: permission denied")
 
 
 def _make_dir(out_dir: Path) -> None:
@@ -145,19 +165,63 @@ def _make_dir(out_dir: Path) -> None:
         raise InputError(f"{out_dir}: cannot create output directory ({exc.strerror})") from None
 
 
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two directories atomically (Linux ``renameat2(RENAME_EXCHANGE)``); False where
+    the system cannot."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    rc = fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
+
+
+def _swap_in(new: Path, out: Path) -> None:
+    """Put the complete results folder ``new`` at ``out``, replacing the previous results as a
+    set, with interrupts held back.
+
+    A folder that holds only results (or none yet) is exchanged with ``new`` atomically where
+    the system can (Linux ``renameat2``), else by two renames (a crash between them leaves the
+    previous results in a hidden ``.<name>.old-*`` folder beside ``out``). A folder that also
+    holds other files (the scenario, the user's notes) keeps them: the new results are renamed
+    into it one by one and the earlier results that are not among them are removed.
+    """
+    with deferred_interrupts():
+        try:
+            if not out.exists():
+                os.rename(new, out)
+                return
+            entries = list(out.iterdir())
+            if all(e.is_file() and _ours(e.name) for e in entries):
+                if _exchange(new, out):
+                    shutil.rmtree(new, ignore_errors=True)
+                    return
+                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+                os.rename(out, old / out.name)
+                os.rename(new, out)
+                shutil.rmtree(old, ignore_errors=True)
+                return
+            fresh = {e.name for e in new.iterdir()}
+            for e in new.iterdir():
+                os.replace(e, out / e.name)
+            for e in entries:
+                if e.is_file() and _ours(e.name) and e.name not in fresh:
+                    e.unlink()
+            shutil.rmtree(new, ignore_errors=True)
+        except OSError as exc:
+            raise InputError(f"{out}: cannot replace the results ({exc.strerror})") from None
+
+
 def _write_text(path: Path, text: str) -> None:
     """Write ``text`` atomically: a temporary file beside ``path`` renamed onto it."""
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    data = text.encode("utf-8")
+    write_atomically([(path, lambda f: f.write(data))])
 
 
 # --------------------------------------------------------------------------- table
@@ -198,6 +262,69 @@ def _controller_names(controllers: Sequence[str] | str) -> tuple[str, ...]:
     return names
 
 
+def _write_results(
+    stage: Path,
+    scen: Scenario,
+    plat: Platform,
+    smooth: bool,
+    order: Sequence[str],
+    runs: dict[str, Run],
+    summaries: dict[str, dict[str, Any]],
+    failures: dict[str, str],
+    table: str,
+    figures: bool,
+    dpi: float,
+) -> list[str]:
+    """Write every result file into the (new, empty) folder ``stage``; returns their names."""
+    written: list[str] = []
+    for name in order:
+        if name in runs:
+            runs[name].save(stage / f"{name}.npz")
+            written.append(f"{name}.npz")
+    summary_doc = {
+        "scenario": scen.name,
+        "scenario_source": scen.source,
+        "platform": plat.name,
+        "smooth": smooth,
+        "controllers": {n: summaries[n] for n in order if n in summaries},
+        "failed": {n: failures[n] for n in order if n in failures},
+    }
+    write_summary_json(summary_doc, stage / "summary.json")
+    written.append("summary.json")
+    _write_text(stage / "table.txt", table)
+    written.append("table.txt")
+    if runs and figures:
+        ok = [n for n in order if n in runs]
+        rs = [runs[n] for n in ok]
+        suffix = f" ({'Ruckig-smoothed' if smooth else 'not smoothed'})"
+        scen_title = f"{scen.name}{suffix}: "
+        makers: dict[str, Callable[[], Any]] = {
+            "path.png": lambda: plots.path_figure(
+                rs, ok, title=scen_title + "robot path in the world frame"
+            ),
+            "icm.png": lambda: plots.icm_figure(
+                rs,
+                plat,
+                ok,
+                title=scen_title + f"spherical ICM of the controller output "
+                f"(d_max = {plat.d_max:.3f} m)",
+            ),
+            "steering.png": lambda: plots.steering_figure(
+                rs, plat, ok, title=scen_title + "steering setpoints per wheel"
+            ),
+            "drive.png": lambda: plots.drive_figure(
+                rs, plat, ok, title=scen_title + "drive setpoints per wheel (at the contact point)"
+            ),
+            "slip.png": lambda: plots.slip_figure(
+                rs, ok, title=scen_title + "slip: disagreement of the wheels with one rigid motion"
+            ),
+        }
+        for fname, make in makers.items():
+            plots.save(make(), stage / fname, dpi=dpi)
+            written.append(fname)
+    return written
+
+
 def run_compare(
     platform: Platform | str | Path,
     scenario: Scenario | str | Path,
@@ -221,7 +348,11 @@ def run_compare(
         ``"spherical"``, ``"pid"``, ``"mpc"``), in the order of the table's columns; a
         comma-separated string is accepted too.
     out_dir : path
-        Directory for the results (created if missing). Written there, each atomically:
+        Directory for the results, replaced as a whole: everything is written into a
+        temporary folder beside it, which is then swapped in (atomically on Linux), so an
+        interrupted or failed comparison leaves the previous results exactly as they were and
+        a rerun leaves no stale file of an earlier one (other files in the folder are kept).
+        Written there:
         ``<controller>.npz`` per completed run, ``summary.json`` (``scenario``, ``platform``,
         ``smooth``, ``controllers``: name -> summary, ``failed``: name -> message),
         ``table.txt``, and the figures of :data:`FIGURES` (if ``figures`` and at least one run
@@ -272,6 +403,7 @@ def run_compare(
         except InputError:
             raise
         except Exception as exc:
+            check_interrupt()  # an interrupt inside a solver is no controller failure
             failures[name] = f"{type(exc).__name__}: {exc}"
 
     _, commands = scen.sample(plat.dt)
@@ -300,6 +432,7 @@ def run_compare(
         except InputError:
             raise
         except Exception as exc:
+            check_interrupt()
             failures[name] = f"{type(exc).__name__}: {exc}"
             continue
         finally:
@@ -311,56 +444,23 @@ def run_compare(
 
     order = list(names)
     table = _table(scen.name, plat.name, smooth, order, summaries, failures)
-    _make_dir(out)
-    written: dict[str, Path] = {}
-    for name in order:
-        if name in runs:
-            path = out / f"{name}.npz"
-            runs[name].save(path)
-            written[path.name] = path
-    summary_doc = {
-        "scenario": scen.name,
-        "scenario_source": scen.source,
-        "platform": plat.name,
-        "smooth": smooth,
-        "controllers": {n: summaries[n] for n in order if n in summaries},
-        "failed": {n: failures[n] for n in order if n in failures},
-    }
-    path = out / "summary.json"
-    write_summary_json(summary_doc, path)
-    written[path.name] = path
-    path = out / "table.txt"
-    _write_text(path, table)
-    written[path.name] = path
-
-    if runs and figures:
-        ok = [n for n in order if n in runs]
-        rs = [runs[n] for n in ok]
-        suffix = f" ({'Ruckig-smoothed' if smooth else 'not smoothed'})"
-        scen_title = f"{scen.name}{suffix}: "
-        figs = {
-            "path.png": plots.path_figure(
-                rs, ok, title=scen_title + "robot path in the world frame"
-            ),
-            "icm.png": plots.icm_figure(
-                rs,
-                plat,
-                ok,
-                title=scen_title + f"spherical ICM of the controller output "
-                f"(d_max = {plat.d_max:.3f} m)",
-            ),
-            "steering.png": plots.steering_figure(
-                rs, plat, ok, title=scen_title + "steering setpoints per wheel"
-            ),
-            "drive.png": plots.drive_figure(
-                rs, plat, ok, title=scen_title + "drive setpoints per wheel (at the contact point)"
-            ),
-            "slip.png": plots.slip_figure(
-                rs, ok, title=scen_title + "slip: disagreement of the wheels with one rigid motion"
-            ),
-        }
-        for fname, fig in figs.items():
-            written[fname] = plots.save(fig, out / fname, dpi=dpi)
+    _make_dir(out.parent if str(out.parent) else Path("."))
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write results ({exc.strerror})") from None
+    try:
+        names_written = _write_results(
+            stage, scen, plat, smooth, order, runs, summaries, failures, table, figures, dpi
+        )
+        for fname in names_written:
+            apply_umask(stage / fname)
+        apply_umask(stage, directory=True)
+        _swap_in(stage, out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    written = {fname: out / fname for fname in names_written}
 
     return CompareResult(
         out_dir=out,

@@ -28,10 +28,13 @@ __all__ = [
     "FLIP_SPEED",
     "VIOLATION_RTOL",
     "Run",
+    "apply_umask",
     "check_writable",
     "format_summary",
     "load_run",
     "summarize",
+    "summary_writer",
+    "write_atomically",
     "write_summary_json",
 ]
 
@@ -216,13 +219,18 @@ class Run:
         InputError
             If ``path`` cannot be written (naming it); nothing is left behind.
         """
+        write_atomically([(path, self.writer())])
+
+    def writer(self) -> Callable[[IO[bytes]], None]:
+        """A function writing the run's NPZ bytes to an open binary file (for
+        :func:`write_atomically`, which replaces several outputs together)."""
         data: dict[str, Any] = dict(self.arrays())
         data["meta"] = np.array(_dumps(self.meta))
 
         def write(f: IO[bytes]) -> None:
             np.savez(f, **data)
 
-        _atomic_write(path, write)
+        return write
 
 
 def _json_default(o: Any) -> Any:
@@ -268,20 +276,54 @@ def check_writable(path: str | Path) -> Path:
     return p
 
 
-def _atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
-    p = check_writable(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+def apply_umask(path: str | Path, directory: bool = False) -> None:
+    """Give a file we created the mode the user's umask asks for (``0o666 & ~umask``, for a
+    directory ``0o777 & ~umask``): temporary files are created 0600 and renamed into place,
+    which would otherwise leave every output private to its owner."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, (0o777 if directory else 0o666) & ~mask)
+
+
+def write_atomically(items: Sequence[tuple[str | Path, Callable[[IO[bytes]], None]]]) -> None:
+    """Write several outputs as one: each ``write(f)`` fills a temporary file beside its
+    path; only when all are complete are they renamed onto their paths (interrupts held back
+    over the renames). A failure (a full disk, say) or an interrupt before that leaves every
+    path as it was and no temporary file behind.
+
+    Raises
+    ------
+    InputError
+        Naming the path that could not be written.
+    """
+    from icmplan.errors import deferred_interrupts
+
+    targets = [check_writable(p) for p, _ in items]
+    temps: list[str] = []
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except OSError as exc:
-        _unlink_quietly(tmp)
-        raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
+        for p, (_, write) in zip(targets, items, strict=True):
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+            except OSError as exc:
+                raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
+            temps.append(tmp)
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    write(f)
+                    f.flush()
+                    os.fsync(f.fileno())
+                apply_umask(tmp)
+            except OSError as exc:
+                raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
+        with deferred_interrupts():
+            for p, tmp in zip(targets, temps, strict=True):
+                try:
+                    os.replace(tmp, p)
+                except OSError as exc:
+                    raise InputError(f"{p}: cannot write output ({exc.strerror})") from None
     except BaseException:
-        _unlink_quietly(tmp)
+        for tmp in temps:
+            _unlink_quietly(tmp)
         raise
 
 
@@ -435,12 +477,32 @@ def summarize(run: Run) -> dict[str, Any]:
 
 def write_summary_json(summary: Mapping[str, Any], path: str | Path) -> None:
     """Write a summary (or any JSON-serialisable mapping) atomically; InputError if unwritable."""
-    text = _dumps(dict(summary), indent=2) + "\n"
+    write_atomically([(path, summary_writer(summary))])
+
+
+def summary_writer(summary: Mapping[str, Any]) -> Callable[[IO[bytes]], None]:
+    """A function writing the summary as strict JSON (RFC 8259: a non-finite number is
+    written as ``null``) to an open binary file, for :func:`write_atomically`."""
+    text = json.dumps(_finite_json(dict(summary)), default=_json_default, indent=2, allow_nan=False)
+    data = (text + "\n").encode("utf-8")
 
     def write(f: IO[bytes]) -> None:
-        f.write(text.encode("utf-8"))
+        f.write(data)
 
-    _atomic_write(path, write)
+    return write
+
+
+def _finite_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by None (JSON ``null``)."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite_json(obj.tolist())
+    return obj
 
 
 # (key, unit) rows of the text table, labelled by their JSON keys so the two read alike;

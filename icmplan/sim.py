@@ -20,7 +20,7 @@ import numpy as np
 
 import icmplan
 from icmplan.controllers.base import Controller
-from icmplan.errors import InputError
+from icmplan.errors import InputError, check_interrupt
 from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses, twist_to_icm
 from icmplan.platform import Platform
 from icmplan.runfile import Run
@@ -316,6 +316,8 @@ def simulate(
     last_icm: np.ndarray | None = None
 
     for k in range(n):
+        # A signal that arrived inside a solver (which swallowed the exception) stops here.
+        check_interrupt()
         t = k * dt
         sp: Setpoint | None = None
         if finite[k]:
