@@ -6,6 +6,7 @@ Exit status 0 on success, 2 on bad input with a one-line message naming the file
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -54,6 +55,26 @@ class Progress:
         if self.drawn:
             self.stream.write("\n")
             self.stream.flush()
+
+
+def _check_paths(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:
+    """InputError when an output path is an input or another output (SPEC §8): writing it
+    would destroy the input, or the one written first."""
+    seen: dict[str, str] = {}
+
+    def key(p: Any) -> str:
+        return os.path.normcase(os.path.realpath(os.fspath(p)))
+
+    for flag, p in inputs.items():
+        if p is not None and Path(p).exists():
+            seen[key(p)] = flag
+    for flag, p in outputs.items():
+        if p is None:
+            continue
+        k = key(p)
+        if k in seen:
+            raise InputError(f"{flag} {p}: is also {seen[k]}; choose another path")
+        seen[k] = flag
 
 
 def _add_platform(p: argparse.ArgumentParser) -> None:
@@ -158,11 +179,21 @@ def _parser() -> argparse.ArgumentParser:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from icmplan.planner import plan
     from icmplan.platform import load_platform
-    from icmplan.runfile import check_writable, format_summary, write_summary_json
+    from icmplan.runfile import (
+        apply_umask,
+        check_writable,
+        format_summary,
+        summary_writer,
+        write_atomically,
+    )
     from icmplan.scenario import load_scenario
 
     platform = load_platform(args.platform)
     scenario = load_scenario(args.scenario)
+    _check_paths(
+        {"the scenario": args.scenario, "--platform": args.platform},
+        {"--out": args.out, "--json": args.json},
+    )
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
@@ -181,13 +212,16 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     summary = result.summary()
+    outputs: list[tuple[Any, Any]] = []
     if args.json is not None:
-        write_summary_json(summary, args.json)
+        outputs.append((args.json, summary_writer(summary)))
+    if result.run is not None and args.out is not None:
+        outputs.append((args.out, result.run.writer()))
+    if outputs:
+        write_atomically(outputs)
     if result.run is None:
         print(f"icmplan: no plan: {result.message}", file=sys.stderr)
         return 1
-    if args.out is not None:
-        result.run.save(args.out)
     if figure_paths:
         from icmplan import plots
 
@@ -197,7 +231,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             plots.drive_figure([result.run], platform, ["plan"]),
         )
         for fig, path in zip(figs, figure_paths, strict=True):
-            plots.save(fig, path)
+            apply_umask(plots.save(fig, path))
     print(format_summary([("plan", summary)]))
     extra = f", baseline {result.baseline_duration:.3f} s" if result.baseline_duration else ""
     print(
@@ -240,11 +274,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from icmplan.platform import load_platform
     from icmplan.report import run_compare
-    from icmplan.scenario import load_scenario
+    from icmplan.scenario import load_scenario, safe_name
 
     platform = load_platform(args.platform)
     scenario = load_scenario(args.scenario)
-    out = args.out if args.out is not None else Path("out") / scenario.name
+    # The scenario's name comes from a file: it never chooses a path outside out/ (SPEC §8).
+    out = args.out if args.out is not None else Path("out") / safe_name(scenario.name)
     bars: list[Progress] = []
 
     def progress(name: str) -> Progress:
@@ -274,7 +309,13 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     from icmplan.controllers import make_controller
     from icmplan.platform import load_platform
-    from icmplan.runfile import check_writable, format_summary, summarize, write_summary_json
+    from icmplan.runfile import (
+        check_writable,
+        format_summary,
+        summarize,
+        summary_writer,
+        write_atomically,
+    )
     from icmplan.scenario import load_scenario
     from icmplan.sim import simulate
 
@@ -292,6 +333,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             f"{args.scenario}: a [poses] task has no commands to simulate; "
             "plan it with 'icmplan plan' and run the plan with 'icmplan sim --reference'"
         )
+    _check_paths(
+        {"the scenario": args.scenario, "--platform": args.platform, "--reference": args.reference},
+        {"--out": args.out, "--json": args.json},
+    )
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
@@ -325,10 +370,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     summary = summarize(run)
+    # Both outputs complete before either replaces an earlier file (a full disk on the second
+    # must not have replaced the first).
+    outputs: list[tuple[Any, Any]] = []
     if args.out is not None:
-        run.save(args.out)
+        outputs.append((args.out, run.writer()))
     if args.json is not None:
-        write_summary_json(summary, args.json)
+        outputs.append((args.json, summary_writer(summary)))
+    if outputs:
+        write_atomically(outputs)
     print(format_summary([(args.controller, summary)]))
     if plan is not None:
         gap = np.asarray(run.pose[-1]) - np.asarray(plan.pose[-1])

@@ -23,12 +23,14 @@ Notes on the paper
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from icmplan.errors import InputError
 from icmplan.platform import Platform
 
 __all__ = [
@@ -72,6 +74,8 @@ class _Np:
         np.abs,
     )
 
+    hypot = np.hypot
+
     @staticmethod
     def where(c: Any, a: Any, b: Any) -> Any:
         return np.where(c, a, b)
@@ -89,8 +93,44 @@ class _Ca:
     )
 
     @staticmethod
+    def hypot(a: Any, b: Any) -> Any:
+        return ca.sqrt(a * a + b * b)
+
+    @staticmethod
     def where(c: Any, a: Any, b: Any) -> Any:
         return ca.if_else(c, a, b)
+
+
+# --------------------------------------------------------------------------- input checks
+# The public functions below check numpy input (CasADi symbols pass untouched): NaN or
+# infinite entries, a non-positive d_max and a wrong wheel count raise InputError instead of
+# giving silent NaN or numpy's broadcast error. One isfinite pass per argument: about a
+# microsecond on the simulator's (W,)-sized calls.
+def _finite(x: Any, what: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    # Small arrays (every per-step call): a Python pass is 5x cheaper than np.isfinite here.
+    ok = all(map(math.isfinite, a.ravel().tolist())) if a.size <= 64 else np.isfinite(a).all()
+    if not ok:
+        raise InputError(f"{what}: NaN or infinite value")
+    return a
+
+
+def _check_d_max(d_max: Any, where: str) -> None:
+    if type(d_max) is float and 0.0 < d_max < math.inf:
+        return
+    if _is_casadi(d_max):
+        return
+    if isinstance(d_max, bool) or not isinstance(d_max, int | float | np.floating | np.integer):
+        raise InputError(f"{where}: d_max must be a number, got {d_max!r}")
+    if not (math.isfinite(d_max) and d_max > 0.0):
+        raise InputError(f"{where}: d_max must be positive and finite, got {d_max!r}")
+
+
+def _wheel_array(x: Any, w: int, what: str) -> np.ndarray:
+    a = _finite(x, what)
+    if a.ndim and a.shape[-1] not in (1, w):
+        raise InputError(f"{what}: expected {w} values (one per wheel), got shape {a.shape}")
+    return a
 
 
 def _split3(v: Any) -> tuple[Any, Any, Any, Any]:
@@ -140,11 +180,20 @@ def twist_to_icm(twist: Any, d_max: float) -> Any:
         ``rho`` ≥ 0 in m/s (eq. 7); ``phi`` in (−pi, pi] (eq. 8); ``theta`` in [−pi/2, pi/2]
         (eq. 9). At pure rotation phi is undefined and returned as 0 (``atan2(0, 0)``); at
         standstill phi and theta are both returned as 0. Neither changes the twist.
+
+    Raises
+    ------
+    InputError
+        A NaN or infinite numpy entry, or ``d_max`` not positive.
     """
+    _check_d_max(d_max, "twist_to_icm")
+    if not _is_casadi(twist):
+        twist = _finite(twist, "twist_to_icm: twist")
     vx, vy, w, ops = _split3(twist)
     wd = w * d_max
-    vt = ops.sqrt(vx * vx + vy * vy)
-    rho = ops.sqrt(vx * vx + vy * vy + wd * wd)
+    # hypot (numpy): no overflow of the squares for twists beyond 1e154.
+    vt = ops.hypot(vx, vy)
+    rho = ops.hypot(vt, wd)
     phi = ops.arctan2(vy, vx)
     # atan2(wd, vt) with vt ≥ 0 is eq. 9's arctan, and stays defined at vt = 0 (theta = ±pi/2).
     theta = ops.arctan2(wd, vt)
@@ -152,7 +201,13 @@ def twist_to_icm(twist: Any, d_max: float) -> Any:
 
 
 def icm_to_twist(icm: Any, d_max: float) -> Any:
-    """Twist of a spherical ICM, paper eqs. 10–12. Any sign of rho is accepted (−rho = −t)."""
+    """Twist of a spherical ICM, paper eqs. 10–12. Any sign of rho is accepted (−rho = −t).
+
+    Raises InputError on a NaN or infinite numpy entry or a ``d_max`` that is not positive.
+    """
+    _check_d_max(d_max, "icm_to_twist")
+    if not _is_casadi(icm):
+        icm = _finite(icm, "icm_to_twist: icm")
     rho, phi, theta, ops = _split3(icm)
     ct = ops.cos(theta)
     return _stack3(
@@ -255,7 +310,16 @@ def wheel_setpoints(platform: Platform, icm: Any, measured_steer: Any) -> tuple[
         Speed of the platform point at the chosen branch's contact point along the rolling
         direction: ``v_axis·(cos s, sin s) + omega·d`` (eqs. 13–16, 22). An ICM on a steering
         axis gives that wheel ``omega·d``.
+
+    Raises
+    ------
+    InputError
+        A NaN or infinite numpy entry, or ``measured_steer`` not one angle per wheel.
     """
+    if not _is_casadi(measured_steer):
+        measured_steer = _wheel_array(
+            measured_steer, platform.n_wheels, "wheel_setpoints: measured_steer"
+        )
     twist = icm_to_twist(icm, platform.d_max)
     ax, ay = axis_velocities(platform, twist)
     _, _, d = _wheel_geometry(platform)
@@ -272,7 +336,7 @@ def wheel_setpoints(platform: Platform, icm: Any, measured_steer: Any) -> tuple[
         wd = twist[..., 2:3] * d
     s0 = ops.arctan2(ay, ax)
     k = ops.floor((meas - s0) / np.pi + 0.5)
-    moving = ops.sqrt(ax * ax + ay * ay) > SINGULAR_SPEED
+    moving = ops.hypot(ax, ay) > SINGULAR_SPEED
     steer = ops.where(moving, s0 + np.pi * k, meas + 0.0 * s0)
     speed = ax * ops.cos(steer) + ay * ops.sin(steer) + wd
     return steer, speed
@@ -407,10 +471,26 @@ def estimate_twist(platform: Platform, steer: Any, speed: Any) -> tuple[np.ndarr
         RMS over wheels of the mismatch between each wheel's velocity and the fitted rigid
         motion, m/s: the measure of wheel disagreement (slip). Zero when all wheels agree on one
         ICM.
+
+    Where the fit is singular (two contact points coincide, and every other wheel leaves the
+    rotation about them free) the minimum-norm solution is returned.
+
+    Raises
+    ------
+    InputError
+        A NaN or infinite entry, or not one value per wheel.
     """
-    s = np.asarray(steer, dtype=float)
-    v = np.asarray(speed, dtype=float)
-    s, v = np.broadcast_arrays(s, v)
+    w = platform.n_wheels
+    s = _wheel_array(steer, w, "estimate_twist: steer")
+    v = _wheel_array(speed, w, "estimate_twist: speed")
+    try:
+        s, v = np.broadcast_arrays(s, v)
+    except ValueError:
+        raise InputError(
+            f"estimate_twist: steer {s.shape} and speed {v.shape} do not match"
+        ) from None
+    if s.ndim == 0 or s.shape[-1] != w:
+        s, v = (np.broadcast_to(x, (*s.shape[:-1], w)) for x in (s, v))
     x, y, d = _wheel_geometry(platform)
     cs, sn = np.cos(s), np.sin(s)
     cx = x + d * sn
@@ -422,7 +502,10 @@ def estimate_twist(platform: Platform, steer: Any, speed: Any) -> tuple[np.ndarr
     b = np.concatenate([v, zeros], axis=-1)  # (..., 2W)
     ata = np.einsum("...ki,...kj->...ij", a, a)
     atb = np.einsum("...ki,...k->...i", a, b)
-    twist = np.linalg.solve(ata, atb[..., None])[..., 0]
+    try:
+        twist = np.linalg.solve(ata, atb[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        twist = np.einsum("...ij,...j->...i", np.linalg.pinv(ata), atb)
     r = np.einsum("...ki,...i->...k", a, twist) - b
     residual = np.sqrt(np.sum(r * r, axis=-1) / s.shape[-1])
     return twist, residual

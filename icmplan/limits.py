@@ -103,9 +103,7 @@ def clip_setpoints(
     return new_steer, new_speed
 
 
-def limit_excess(
-    platform: Platform, state: WheelState, steer: Any, speed: Any
-) -> dict[str, float]:
+def limit_excess(platform: Platform, state: WheelState, steer: Any, speed: Any) -> dict[str, float]:
     """Largest relative excess of each limit by a setpoint from ``state`` (0: within).
 
     Keys ``steer_rate``, ``steer_accel``, ``drive_speed``, ``drive_accel``, ``drive_motor``;

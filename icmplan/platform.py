@@ -15,7 +15,23 @@ import numpy as np
 
 from icmplan.errors import InputError
 
-__all__ = ["Limits", "Platform", "Wheel", "load_platform"]
+__all__ = [
+    "MAX_CONTROL_RATE",
+    "MAX_GEOMETRY",
+    "MIN_AXIS_DISTANCE",
+    "Limits",
+    "Platform",
+    "Wheel",
+    "load_platform",
+]
+
+#: Largest |x|, |y|, |offset| and radius of a wheel, m: beyond it the kinematics' squares
+#: overflow long before (1e154) and no base is that large.
+MAX_GEOMETRY = 1e3
+#: Two steering axes closer than this, m, are one module (1 mm: no two modules fit closer).
+MIN_AXIS_DISTANCE = 1e-3
+#: Fastest control cycle, Hz.
+MAX_CONTROL_RATE = 1e4
 
 
 def _positive(where: str, name: str, value: Any) -> float:
@@ -34,6 +50,14 @@ def _finite(where: str, name: str, value: Any) -> float:
     if not math.isfinite(v):
         raise InputError(f"{where}: '{name}' must be finite, got {value!r}")
     return v
+
+
+def _geometry(where: str, name: str, value: float) -> float:
+    if abs(value) > MAX_GEOMETRY:
+        raise InputError(
+            f"{where}: '{name}' = {value:g} m is out of range (at most {MAX_GEOMETRY:g} m)"
+        )
+    return value
 
 
 @dataclass(frozen=True)
@@ -64,10 +88,11 @@ class Wheel:
 
     def __post_init__(self) -> None:
         where = f"wheel '{self.name}'"
-        object.__setattr__(self, "x", _finite(where, "x", self.x))
-        object.__setattr__(self, "y", _finite(where, "y", self.y))
-        object.__setattr__(self, "radius", _positive(where, "radius", self.radius))
-        object.__setattr__(self, "offset", _finite(where, "offset", self.offset))
+        for name in ("x", "y", "offset"):
+            v = _geometry(where, name, _finite(where, name, getattr(self, name)))
+            object.__setattr__(self, name, v)
+        r = _geometry(where, "radius", _positive(where, "radius", self.radius))
+        object.__setattr__(self, "radius", r)
         object.__setattr__(self, "coupling", _finite(where, "coupling", self.coupling))
 
     @property
@@ -176,20 +201,30 @@ class Platform:
         xy = np.array([[w.x, w.y] for w in wheels], dtype=float)
         for i in range(len(wheels)):
             for j in range(i):
-                if np.hypot(*(xy[i] - xy[j])) < 1e-9:
+                dist = float(np.hypot(*(xy[i] - xy[j])))
+                if dist < MIN_AXIS_DISTANCE:
                     raise InputError(
                         f"platform '{self.name}': wheels '{names[j]}' and '{names[i]}' have "
-                        "coincident steering axes"
+                        f"coincident steering axes ({dist:.3g} m apart, at least "
+                        f"{MIN_AXIS_DISTANCE * 1e3:g} mm needed)"
                     )
         object.__setattr__(self, "_xy", xy)
         if self.d_max == 0.0:
             object.__setattr__(self, "d_max", float(np.max(np.hypot(xy[:, 0], xy[:, 1]))))
-        object.__setattr__(self, "d_max", _positive(f"platform '{self.name}'", "d_max", self.d_max))
-        object.__setattr__(
-            self,
-            "control_rate",
-            _positive(f"platform '{self.name}'", "control_rate", self.control_rate),
-        )
+        d_max = _positive(f"platform '{self.name}'", "d_max", self.d_max)
+        if not 1e-6 <= d_max <= 10 * MAX_GEOMETRY:
+            raise InputError(
+                f"platform '{self.name}': 'd_max' = {d_max:g} m is out of range "
+                f"(1e-6 to {10 * MAX_GEOMETRY:g} m)"
+            )
+        object.__setattr__(self, "d_max", d_max)
+        rate = _positive(f"platform '{self.name}'", "control_rate", self.control_rate)
+        if rate > MAX_CONTROL_RATE:
+            raise InputError(
+                f"platform '{self.name}': 'control_rate' = {rate:g} Hz is out of range "
+                f"(at most {MAX_CONTROL_RATE:g} Hz)"
+            )
+        object.__setattr__(self, "control_rate", rate)
 
     # ----------------------------------------------------------------- derived arrays
     @property

@@ -46,7 +46,39 @@ import numpy as np
 
 from icmplan.errors import InputError
 
-__all__ = ["Obstacle", "PoseTask", "Scenario", "Sine", "load_scenario"]
+__all__ = [
+    "MAX_DURATION",
+    "MAX_POSITION",
+    "MAX_STEER",
+    "MAX_STEPS",
+    "Obstacle",
+    "PoseTask",
+    "Scenario",
+    "Sine",
+    "load_scenario",
+    "safe_name",
+]
+
+#: Longest scenario, s (11.6 days); a longer ``duration`` (or a CSV's last time) is bad input.
+MAX_DURATION = 1e6
+#: Most control steps of one run (27.8 h at 50 Hz; a run of four wheels takes about 400 bytes
+#: a step, so 2 GB): more is bad input, raised by :meth:`Scenario.sample`.
+MAX_STEPS = 5_000_000
+#: Largest |coordinate| of a pose in a [poses] task, m.
+MAX_POSITION = 1e5
+#: Largest |initial_steer|, rad (about 160 000 turns: angles are continuous, not wrapped).
+MAX_STEER = 1e6
+
+
+def safe_name(name: str) -> str:
+    """``name`` as a single, harmless path component: characters other than letters, digits,
+    ``.``, ``-`` and ``_`` become ``_``, leading dots are dropped ("scenario" if nothing is
+    left). A scenario's name comes from its file and must not choose a path (``"../x"``,
+    ``"/etc"``) outside the output folder (SPEC §8)."""
+    out = "".join(c if (c.isascii() and (c.isalnum() or c in "._-")) else "_" for c in name)
+    out = out.lstrip(".")
+    return out[:100] or "scenario"
+
 
 Interp = Literal["linear", "hold"]
 _CHANNELS = ("vx", "vy", "omega")
@@ -162,12 +194,27 @@ class Scenario:
         Returns ``(t, commands)`` with shapes (n,) and (n, 3); noise is added with the
         scenario's seed, so every controller sees the same command.
         """
-        n = max(1, round(self.duration / dt))
+        where = self.source or self.name
+        steps = self.duration / dt
+        if not steps <= MAX_STEPS:
+            raise InputError(
+                f"{where}: {self.duration:g} s at {1 / dt:g} Hz is {steps:.3g} control steps; "
+                f"at most {MAX_STEPS} fit one run (split the scenario)"
+            )
+        n = max(1, round(steps))
         t = np.arange(n) * dt
-        cmd = self.command_at(t)
-        if np.any(self.noise_std > 0):
-            rng = np.random.default_rng(self.noise_seed)
-            cmd = cmd + rng.normal(size=cmd.shape) * self.noise_std
+        with np.errstate(all="ignore"):
+            cmd = self.command_at(t)
+            if np.any(self.noise_std > 0):
+                rng = np.random.default_rng(self.noise_seed)
+                cmd = cmd + rng.normal(size=cmd.shape) * self.noise_std
+        bad = ~np.all(np.isfinite(cmd), axis=1)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise InputError(
+                f"{where}: the command overflows to NaN or infinity at t = {t[k]:g} s "
+                "(a sine's amplitude or period, or the noise, out of range)"
+            )
         return t, cmd
 
     def __repr__(self) -> str:
@@ -179,6 +226,8 @@ class Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario TOML file or a CSV command file. Raises InputError naming file and key."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, not a scenario file")
     if not path.is_file():
         raise InputError(f"{path}: no such scenario file")
     if path.suffix.lower() == ".csv":
@@ -190,7 +239,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def _load_csv(path: Path) -> Scenario:
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not the header
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read ({exc})") from None
     rows = list(csv.reader(text.splitlines()))
@@ -217,6 +266,7 @@ def _load_csv(path: Path) -> Scenario:
     arr = np.array(data)
     if arr[0, 0] > 0.0:
         raise InputError(f"{path}:2: the first time must be 0 or earlier, got {arr[0, 0]:g}")
+    _check_duration(f"{path}: the last time (the scenario's duration)", float(arr[-1, 0]))
     return Scenario(
         name=path.stem,
         description=f"commands from {path.name}",
@@ -246,6 +296,21 @@ def _number(where: str, value: Any, *, positive: bool = False) -> float:
     return v
 
 
+def _check_duration(where: str, duration: float) -> float:
+    if not duration > 0.0:
+        raise InputError(f"{where} must be positive, got {duration:g} s")
+    if duration > MAX_DURATION:
+        raise InputError(f"{where} is {duration:g} s; at most {MAX_DURATION:g} s is supported")
+    return duration
+
+
+def _angle(where: str, value: Any) -> float:
+    v = _number(where, value)
+    if abs(v) > MAX_STEER:
+        raise InputError(f"{where} is {v:g} rad; at most {MAX_STEER:g} rad in magnitude")
+    return v
+
+
 def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
     if not isinstance(value, list) or len(value) != n:
         raise InputError(f"{where} must be a list of {n} numbers, got {value!r}")
@@ -263,7 +328,7 @@ def _keys(where: str, table: Any, allowed: set[str]) -> dict[str, Any]:
 
 def _load_toml(path: Path) -> Scenario:
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
@@ -283,9 +348,9 @@ def _load_toml(path: Path) -> Scenario:
     if init is None:
         initial_steer = None
     elif isinstance(init, list):
-        initial_steer = tuple(_number(f"{f}: initial_steer[{i}]", v) for i, v in enumerate(init))
+        initial_steer = tuple(_angle(f"{f}: initial_steer[{i}]", v) for i, v in enumerate(init))
     else:
-        initial_steer = _number(f"{f}: initial_steer", init)
+        initial_steer = _angle(f"{f}: initial_steer", init)
 
     if "poses" in data:
         if "duration" in data:
@@ -320,6 +385,7 @@ def _load_toml(path: Path) -> Scenario:
         duration = float(arr[-1, 0])
     else:
         raise InputError(f"{f}: missing key 'duration'")
+    _check_duration(f"{f}: duration", duration)
 
     sines = []
     raw_sines = cmd.get("sine", [])
@@ -353,8 +419,10 @@ def _load_toml(path: Path) -> Scenario:
         if np.any(noise_std < 0):
             raise InputError(f"{f}: commands.noise.std must be non-negative")
         seed_v = noise.get("seed", 0)
-        if isinstance(seed_v, bool) or not isinstance(seed_v, int):
-            raise InputError(f"{f}: commands.noise.seed must be an integer")
+        if isinstance(seed_v, bool) or not isinstance(seed_v, int) or seed_v < 0:
+            raise InputError(
+                f"{f}: commands.noise.seed must be a non-negative integer, got {seed_v!r}"
+            )
         seed = seed_v
     return Scenario(
         name=name,
@@ -371,17 +439,27 @@ def _load_toml(path: Path) -> Scenario:
     )
 
 
+def _pose(where: str, value: Any) -> tuple[float, ...]:
+    v = _vector(where, value, 3)
+    if max(abs(v[0]), abs(v[1])) > MAX_POSITION or abs(v[2]) > MAX_STEER:
+        raise InputError(
+            f"{where}: {list(v)} is out of range (|x|, |y| ≤ {MAX_POSITION:g} m, "
+            f"|heading| ≤ {MAX_STEER:g} rad)"
+        )
+    return v
+
+
 def _pose_task(f: str, raw: Any) -> PoseTask:
     p = _keys(f"{f}: [poses]", raw, _POSE_KEYS)
     for k in ("start", "goal"):
         if k not in p:
             raise InputError(f"{f}: [poses]: missing key '{k}'")
-    start = _vector(f"{f}: poses.start", p["start"], 3)
-    goal = _vector(f"{f}: poses.goal", p["goal"], 3)
+    start = _pose(f"{f}: poses.start", p["start"])
+    goal = _pose(f"{f}: poses.goal", p["goal"])
     via_raw = p.get("via", [])
     if not isinstance(via_raw, list):
         raise InputError(f"{f}: poses.via must be a list of [x, y, heading]")
-    via = tuple(_vector(f"{f}: poses.via[{i}]", v, 3) for i, v in enumerate(via_raw))
+    via = tuple(_pose(f"{f}: poses.via[{i}]", v) for i, v in enumerate(via_raw))
     obstacles = []
     obs_raw = p.get("obstacles", [])
     if not isinstance(obs_raw, list):

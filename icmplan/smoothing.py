@@ -97,12 +97,12 @@ from icmplan.platform import Platform
 from icmplan.state import Setpoint, WheelState
 
 __all__ = [
+    "STEP_MS_WINDOW",
     "Estimate",
     "Grouping",
     "IcmSource",
     "RuckigSmoother",
     "SmoothingSettings",
-    "STEP_MS_WINDOW",
     "SmoothingStats",
     "Synchronize",
     "jerk_limited_step",

@@ -376,8 +376,8 @@ class MPCController:
         """Setpoints clipped exactly to the limits relative to the measured state.
 
         For an optimiser step this moves them by at most the solver's tolerance; for the
-        fallback it is what keeps the PID's setpoints feasible (:func:`icmplan.limits.clip_setpoints`,
-        the drive-motor bound with its compensation included).
+        fallback it is what keeps the PID's setpoints feasible
+        (:func:`icmplan.limits.clip_setpoints`: the drive-motor bound with its compensation too).
         """
         return clip_setpoints(self.platform, state, steer, speed)
 
