@@ -194,6 +194,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         {"the scenario": args.scenario, "--platform": args.platform},
         {"--out": args.out, "--json": args.json},
     )
+    if scenario.initial_steer is not None:
+        from icmplan.sim import initial_angles
+
+        initial_angles(platform, scenario.initial_steer, scenario.source or str(args.scenario))
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
@@ -317,7 +321,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         write_atomically,
     )
     from icmplan.scenario import load_scenario
-    from icmplan.sim import simulate
+    from icmplan.sim import initial_angles, simulate
 
     platform = load_platform(args.platform)
     scenario = load_scenario(args.scenario)
@@ -343,10 +347,26 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     initial_steer = scenario.initial_steer
     preview = None
     if plan is not None:  # the plan's twist is the command, previewed; start where it starts
+        ref = args.reference
+        if abs(plan.dt - platform.dt) > 1e-9 * platform.dt:
+            raise InputError(
+                f"--reference {ref}: recorded at {1 / plan.dt:g} Hz, but the platform runs at "
+                f"{platform.control_rate:g} Hz (it would play at the wrong speed)"
+            )
+        if plan.n_wheels != platform.n_wheels:
+            raise InputError(
+                f"--reference {ref}: a plan for {plan.n_wheels} wheels, the platform has "
+                f"{platform.n_wheels}"
+            )
         commands = np.asarray(plan.twist)
+        if not np.all(np.isfinite(commands)) or not np.all(np.isfinite(plan.initial_steer)):
+            row = int(np.argmax(~np.all(np.isfinite(commands), axis=1)))
+            raise InputError(f"--reference {ref}: NaN or infinite twist (row {row})")
         preview = commands
         initial_steer = tuple(float(a) for a in plan.initial_steer)
+        initial_angles(platform, initial_steer, f"--reference {ref}")
     else:
+        initial_angles(platform, initial_steer, scenario.source or str(args.scenario))
         _, commands = scenario.sample(platform.dt)
     kw = {"solver": args.mpc_solver} if args.controller == "mpc" else {}
     controller = make_controller(args.controller, platform, **kw)

@@ -74,8 +74,6 @@ class _Np:
         np.abs,
     )
 
-    hypot = np.hypot
-
     @staticmethod
     def where(c: Any, a: Any, b: Any) -> Any:
         return np.where(c, a, b)
@@ -91,10 +89,6 @@ class _Ca:
         ca.floor,
         ca.fabs,
     )
-
-    @staticmethod
-    def hypot(a: Any, b: Any) -> Any:
-        return ca.sqrt(a * a + b * b)
 
     @staticmethod
     def where(c: Any, a: Any, b: Any) -> Any:
@@ -191,9 +185,12 @@ def twist_to_icm(twist: Any, d_max: float) -> Any:
         twist = _finite(twist, "twist_to_icm: twist")
     vx, vy, w, ops = _split3(twist)
     wd = w * d_max
-    # hypot (numpy): no overflow of the squares for twists beyond 1e154.
-    vt = ops.hypot(vx, vy)
-    rho = ops.hypot(vt, wd)
+    if ops is _Np:  # hypot: no overflow of the squares for twists beyond 1e154
+        vt = np.hypot(vx, vy)
+        rho = np.hypot(vt, wd)
+    else:  # one sqrt: nested ones would give the optimiser NaN derivatives at vx = vy = 0
+        vt = ops.sqrt(vx * vx + vy * vy)
+        rho = ops.sqrt(vx * vx + vy * vy + wd * wd)
     phi = ops.arctan2(vy, vx)
     # atan2(wd, vt) with vt ≥ 0 is eq. 9's arctan, and stays defined at vt = 0 (theta = ±pi/2).
     theta = ops.arctan2(wd, vt)
@@ -336,7 +333,7 @@ def wheel_setpoints(platform: Platform, icm: Any, measured_steer: Any) -> tuple[
         wd = twist[..., 2:3] * d
     s0 = ops.arctan2(ay, ax)
     k = ops.floor((meas - s0) / np.pi + 0.5)
-    moving = ops.hypot(ax, ay) > SINGULAR_SPEED
+    moving = (np.hypot(ax, ay) if ops is _Np else ops.sqrt(ax * ax + ay * ay)) > SINGULAR_SPEED
     steer = ops.where(moving, s0 + np.pi * k, meas + 0.0 * s0)
     speed = ax * ops.cos(steer) + ay * ops.sin(steer) + wd
     return steer, speed

@@ -406,6 +406,7 @@ def run_compare(
             check_interrupt()  # an interrupt inside a solver is no controller failure
             failures[name] = f"{type(exc).__name__}: {exc}"
 
+    sim.initial_angles(plat, scen.initial_steer, scen.source or scen.name)
     _, commands = scen.sample(plat.dt)
     runs: dict[str, Run] = {}
     summaries: dict[str, dict[str, Any]] = {}

@@ -349,9 +349,9 @@ def load_run(path: str | Path) -> Run:
         raise InputError(f"{p}: no such run file") from None
     except (OSError, ValueError) as exc:
         raise InputError(f"{p}: not a run file ({exc})") from None
+    if not hasattr(npz, "files"):  # a .npy file: one bare array
+        raise InputError(f"{p}: not a run file (a bare array, not an NPZ archive)")
     with npz:
-        if not hasattr(npz, "files"):
-            raise InputError(f"{p}: not a run file (a bare array, not an NPZ archive)")
         missing = [k for k in (*ARRAY_KEYS, "meta") if k not in npz.files]
         if missing:
             raise InputError(f"{p}: not a run file: missing key '{missing[0]}'")

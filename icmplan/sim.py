@@ -217,6 +217,17 @@ def initial_angles(platform: Platform, initial_steer: Any, where: str) -> np.nda
         ) from None
     if not np.all(np.isfinite(steer0)):
         raise InputError(f"{where}: initial_steer must be finite")
+    # Two contact points in one place (offsets reaching across axes closer than twice the
+    # offset): the wheels would stand in each other and the start is not a state of the base.
+    cp = platform.axes + platform.offsets[:, None] * np.stack([np.sin(steer0), -np.cos(steer0)], 1)
+    for i in range(w):
+        for j in range(i):
+            if float(np.hypot(*(cp[i] - cp[j]))) < 1e-6:
+                names = platform.wheels[j].name, platform.wheels[i].name
+                raise InputError(
+                    f"{where}: initial_steer puts the contact points of wheels '{names[0]}' "
+                    f"and '{names[1]}' in one place"
+                )
     return steer0
 
 

@@ -25,6 +25,7 @@ command whose scaled twist is below ``deadband`` is treated as zero until it exc
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -160,6 +161,10 @@ class MPCSettings:
             raise InputError(f"controller 'mpc': unknown terminal {self.terminal!r}")
         if self.parametrisation not in ("unit", "spherical"):
             raise InputError(f"controller 'mpc': unknown parametrisation {self.parametrisation!r}")
+        for key in ("w_track", "w_steer_accel", "w_drive_accel", "w_steer_rate", "w_lateral"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v < math.inf:
+                raise InputError(f"controller 'mpc': {key} must be ≥ 0 and finite, got {v!r}")
         if not (0.0 <= self.deadband <= self.deadband_exit):
             raise InputError("controller 'mpc': need 0 ≤ deadband ≤ deadband_exit")
         object.__setattr__(self, "options", dict(self.options))
@@ -214,7 +219,13 @@ class MPCController:
         # IPOPT is not stopped at the budget (options={"max_wall_time": ...} would): a late
         # solution is discarded for this step (fallback) but is the best warm start for the
         # next, while a solve cut short leaves an iterate that makes the next one late too.
-        self.ocp = OCP(self.config.ocp_spec(platform))
+        try:
+            self.ocp = OCP(self.config.ocp_spec(platform))
+        except RuntimeError as exc:  # CasADi: an unknown or ill-typed solver option
+            lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
+            hint = next((x for x in lines if "option" in x.lower()), lines[-1] if lines else "")
+            hint = hint.rsplit(".cpp:", 1)[-1].split(": ", 1)[-1]  # drop CasADi's source path
+            raise InputError(f"controller 'mpc': bad solver options: {hint}") from None
         self.preview_steps = self.config.horizon if self.config.preview else 0
         try:
             self.pid = PIDController(platform, PIDSettings(**self.config.pid))
