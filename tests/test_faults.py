@@ -346,3 +346,247 @@ def test_item4_smoother_memory_is_constant() -> None:
     stats = sm.stats
     assert stats.steps == 6200 and stats.step_ms.shape == (min(6200, STEP_MS_WINDOW),)
     assert 0.0 < stats.step_ms_mean <= stats.step_ms_max
+
+
+# --------------------------------------------------------------------------- helpers: CLI
+def cli(capsys: Any, *args: Any) -> tuple[int, str]:
+    """Run ``icmplan`` in-process; returns (exit status, stderr)."""
+    from icmplan.cli import main
+
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err
+
+
+def one_line_error(code: int, err: str) -> None:
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("icmplan: error: "), err
+    assert "Traceback" not in err
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+SHORT = 'name = "short"\nduration = 0.4\n[commands]\npoints = [[0, 0.2, 0, 0], [0.4, 0.2, 0, 0.3]]\n'
+
+
+def subprocess_cli(*args: Any, cwd: Path | None = None) -> subprocess.Popen[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "icmplan.cli", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=cwd,
+    )
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+# --------------------------------------------------------------------------- item 5
+def test_item5_interrupt_is_raised_again_after_a_solver_swallowed_it() -> None:
+    """Inside CasADi the KeyboardInterrupt comes back as SystemError; the recorded signal makes
+    the next safe point (the simulator's next step) raise it again."""
+    from icmplan.errors import Interrupted, handle_interrupts, pending_interrupt
+
+    class Swallowing:
+        name = "swallowing"
+        preview_steps = 0
+
+        def reset(self, state: WheelState) -> None:
+            self.k = 0
+
+        def step(self, t: float, command: Any, state: WheelState, preview: Any = None) -> Any:
+            self.k += 1
+            if self.k == 3:
+                try:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(1.0)  # the handler raises here, as inside a solver callback
+                except KeyboardInterrupt:
+                    pass  # what CasADi does: the solve is aborted, the exception replaced
+            return make_controller("raw", COB).step(t, command, state)
+
+        def settings(self) -> dict[str, Any]:
+            return {}
+
+    with handle_interrupts():
+        with pytest.raises(Interrupted) as info:
+            simulate(COB, np.tile([0.2, 0.0, 0.0], (50, 1)), Swallowing())
+        assert pending_interrupt() == signal.SIGTERM
+    assert info.value.exit_code == 143
+    assert pending_interrupt() is None  # the handlers are gone with the command
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_item5_signal_during_an_mpc_run_stops_cleanly(
+    tmp_path: Path, sig: signal.Signals, code: int
+) -> None:
+    """SIGINT inside an MPC solve: traceback and exit 1 before; now one line, 130/143, and the
+    earlier --out untouched."""
+    scen = write(tmp_path / "long.toml", SHORT.replace("duration = 0.4", "duration = 600"))
+    out = tmp_path / "run.npz"
+    out.write_bytes(b"earlier result")
+    proc = subprocess_cli("sim", scen, "--no-smooth", "--out", out, "--json", tmp_path / "s.json")
+    time.sleep(7.0)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert err.strip().splitlines()[-1] == "icmplan: interrupted", err
+    assert "Traceback" not in err
+    assert out.read_bytes() == b"earlier result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml", "run.npz"]
+
+
+# --------------------------------------------------------------------------- item 6
+def test_item6_compare_interrupted_leaves_the_earlier_results(tmp_path: Path) -> None:
+    from icmplan.report import run_compare
+
+    scen = write(tmp_path / "long.toml", SHORT.replace("duration = 0.4", "duration = 600"))
+    out = tmp_path / "res"
+    run_compare(COB, write(tmp_path / "s.toml", SHORT), ["raw"], out, figures=False)
+    before = snapshot(out)
+    proc = subprocess_cli("compare", scen, "--controllers", "raw,mpc", "--out", out)
+    time.sleep(9.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml", "res", "s.toml"]
+
+
+def test_item6_compare_rerun_with_a_failure_leaves_nothing_stale(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A controller that fails on a rerun left its .npz and figures of the earlier run."""
+    import icmplan.report as report
+
+    scen = write(tmp_path / "s.toml", SHORT)
+    out = tmp_path / "res"
+    report.run_compare(COB, scen, ["raw", "pid"], out)
+    assert (out / "pid.npz").exists()
+
+    real = report.make_controller
+
+    def broken(name: str, platform: Platform, **kw: Any) -> Any:
+        ctrl = real(name, platform, **kw)
+        if name == "pid":
+            ctrl.step = lambda *a, **k: (_ for _ in ()).throw(RuntimeError("boom"))
+        return ctrl
+
+    monkeypatch.setattr(report, "make_controller", broken)
+    result = report.run_compare(COB, scen, ["raw", "pid"], out)
+    assert result.failures == {"pid": "RuntimeError: boom"}
+    assert not (out / "pid.npz").exists()
+    assert "FAILED pid" in (out / "table.txt").read_text()
+    assert json.loads((out / "summary.json").read_text())["failed"] == {"pid": "RuntimeError: boom"}
+
+
+def test_item6_compare_failing_while_writing_keeps_the_earlier_set(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import icmplan.plots as plots
+    import icmplan.report as report
+
+    scen = write(tmp_path / "s.toml", SHORT)
+    out = tmp_path / "res"
+    report.run_compare(COB, scen, ["raw"], out)
+    before = snapshot(out)
+    real = plots.save
+
+    def failing(fig: Any, path: Any, **kw: Any) -> Any:
+        if Path(path).name == "drive.png":
+            raise InputError(f"{path}: cannot write figure (No space left on device)")
+        return real(fig, path, **kw)
+
+    monkeypatch.setattr(plots, "save", failing)
+    with pytest.raises(InputError, match="No space"):
+        report.run_compare(COB, scen, ["raw", "pid"], out)
+    assert snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res", "s.toml"]
+
+
+def test_item6_compare_keeps_other_files_and_respects_the_umask(tmp_path: Path) -> None:
+    from icmplan.report import run_compare
+
+    scen = write(tmp_path / "s.toml", SHORT)
+    old = os.umask(0o022)
+    try:
+        run_compare(COB, scen, ["raw", "pid"], tmp_path, figures=False)
+        run_compare(COB, scen, ["raw"], tmp_path, figures=False)
+    finally:
+        os.umask(old)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["raw.npz", "s.toml", "summary.json", "table.txt"]  # pid.npz: stale, gone
+    for name in ("raw.npz", "summary.json", "table.txt"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
+
+
+# --------------------------------------------------------------------------- item 7
+def test_item7_output_equal_to_an_input_or_another_output(tmp_path: Path, capsys: Any) -> None:
+    victim = write(tmp_path / "victim.csv", "t,vx,vy,omega\n0,0.1,0,0\n0.2,0.1,0,0\n")
+    text = victim.read_text()
+    one_line_error(*cli(capsys, "sim", victim, "--controller", "raw", "--out", victim))
+    assert victim.read_text() == text
+    x = tmp_path / "x"
+    one_line_error(*cli(capsys, "sim", victim, "--controller", "raw", "--out", x, "--json", x))
+    assert not x.exists()
+
+
+def test_item7_scenario_name_never_chooses_a_path_outside_out(
+    tmp_path: Path, capsys: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from icmplan.scenario import safe_name
+
+    assert safe_name("../x") == "_x" and safe_name("/etc/passwd") == "_etc_passwd"
+    assert safe_name("..") == "scenario" and safe_name("slalom") == "slalom"
+    work = tmp_path / "work"
+    work.mkdir()
+    write(work / "s.toml", SHORT.replace('"short"', '"../escaped"'))
+    monkeypatch.chdir(work)
+    code, err = cli(capsys, "compare", "s.toml", "--controllers", "raw", "--no-smooth")
+    assert code == 0, err
+    assert not (tmp_path / "escaped").exists()
+    assert [p.name for p in (work / "out").iterdir()] == ["_escaped"]
+
+
+def test_item7_disk_full_on_json_keeps_the_earlier_out(
+    tmp_path: Path, capsys: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+
+    import icmplan.runfile as runfile
+
+    scen = write(tmp_path / "s.toml", SHORT)
+    out = tmp_path / "run.npz"
+    out.write_bytes(b"earlier result")
+
+    def full(summary: Any) -> Any:
+        def write_it(f: Any) -> None:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        return write_it
+
+    monkeypatch.setattr(runfile, "summary_writer", full)
+    args = ("sim", scen, "--controller", "raw", "--out", out, "--json", tmp_path / "s.json")
+    one_line_error(*cli(capsys, *args))
+    assert out.read_bytes() == b"earlier result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz", "s.toml"]
+
+
+def test_item7_outputs_respect_the_umask(tmp_path: Path, capsys: Any) -> None:
+    scen = write(tmp_path / "s.toml", SHORT)
+    out, js = tmp_path / "run.npz", tmp_path / "s.json"
+    out.write_bytes(b"x")
+    out.chmod(0o640)
+    old = os.umask(0o002)
+    try:
+        code, err = cli(capsys, "sim", scen, "--controller", "raw", "--out", out, "--json", js)
+    finally:
+        os.umask(old)
+    assert code == 0, err
+    assert out.stat().st_mode & 0o777 == 0o664 and js.stat().st_mode & 0o777 == 0o664
