@@ -369,7 +369,9 @@ def write(path: Path, text: str) -> Path:
     return path
 
 
-SHORT = 'name = "short"\nduration = 0.4\n[commands]\npoints = [[0, 0.2, 0, 0], [0.4, 0.2, 0, 0.3]]\n'
+SHORT = (
+    'name = "short"\nduration = 0.4\n[commands]\npoints = [[0, 0.2, 0, 0], [0.4, 0.2, 0, 0.3]]\n'
+)
 
 
 def subprocess_cli(*args: Any, cwd: Path | None = None) -> subprocess.Popen[str]:
@@ -590,3 +592,239 @@ def test_item7_outputs_respect_the_umask(tmp_path: Path, capsys: Any) -> None:
         os.umask(old)
     assert code == 0, err
     assert out.stat().st_mode & 0o777 == 0o664 and js.stat().st_mode & 0o777 == 0o664
+
+
+# --------------------------------------------------------------------------- item 8
+TOML_CASES = {
+    "negative_seed": SHORT + "[commands.noise]\nstd = [0.01, 0, 0]\nseed = -1\n",
+    "duration_1e300": SHORT.replace("duration = 0.4", "duration = 1e300"),
+    "duration_1e8": SHORT.replace("duration = 0.4", "duration = 1e8"),
+    "goal_1e300": "[poses]\nstart = [0, 0, 0]\ngoal = [1e300, 0, 0]\n",
+    # item 9
+    "period_1e-320": SHORT
+    + '[[commands.sine]]\nchannel = "vx"\namplitude = 0.1\nperiod = 1e-320\n',
+    "amplitude_1.7e308": SHORT
+    + '[[commands.sine]]\nchannel = "vx"\namplitude = 1.7e308\nperiod = 1.0\n'
+    + '[[commands.sine]]\nchannel = "vx"\namplitude = 1.7e308\nperiod = 1.0\n',
+    "initial_steer_1e300": "initial_steer = 1e300\n" + SHORT,
+}
+
+
+@pytest.mark.parametrize("case", sorted(TOML_CASES))
+def test_item8_9_bad_scenarios_are_one_line_and_exit_2(
+    tmp_path: Path, capsys: Any, case: str
+) -> None:
+    scen = write(tmp_path / f"{case}.toml", TOML_CASES[case])
+    command = "plan" if "goal" in case else "sim"
+    args = [command, scen] + (["--controller", "raw"] if command == "sim" else [])
+    code, err = cli(capsys, *args)
+    one_line_error(code, err)
+    assert str(scen) in err
+
+
+def test_item8_csv_with_a_huge_last_time(tmp_path: Path, capsys: Any) -> None:
+    """Nanosecond timestamps give times of 1e18; 1e300 overflowed the allocation."""
+    for last in ("1e300", "1.7e18"):
+        f = write(tmp_path / "ns.csv", f"t,vx,vy,omega\n0,0.1,0,0\n{last},0.1,0,0\n")
+        code, err = cli(capsys, "sim", f, "--controller", "raw")
+        one_line_error(code, err)
+        assert "duration" in err
+
+
+def test_item8_control_rate_1e9(tmp_path: Path, capsys: Any) -> None:
+    text = COB.to_toml().replace("control_rate = 50.0", "control_rate = 1e9")
+    plat = write(tmp_path / "fast.toml", text)
+    scen = write(tmp_path / "s.toml", SHORT)
+    one_line_error(*cli(capsys, "sim", scen, "--controller", "raw", "--platform", plat))
+
+
+def test_item8_a_npy_file_as_reference(tmp_path: Path, capsys: Any) -> None:
+    ref = tmp_path / "plan.npy"
+    np.save(ref, np.zeros((3, 3)))
+    scen = write(tmp_path / "s.toml", SHORT)
+    code, err = cli(capsys, "sim", scen, "--reference", ref)
+    one_line_error(code, err)
+    assert "not a run file" in err
+
+
+def test_item8_coincident_contact_points(tmp_path: Path, capsys: Any) -> None:
+    """Axes 44 mm apart, offsets 22 mm, initial angles ±pi/2: LinAlgError from pid.reset."""
+    p = Platform(
+        "touching",
+        (Wheel("a", 0.022, 0.0, 0.05, 0.022), Wheel("b", -0.022, 0.0, 0.05, 0.022)),
+        COB.limits,
+    )
+    plat = write(tmp_path / "touching.toml", p.to_toml())
+    scen = write(
+        tmp_path / "s.toml", "initial_steer = [-1.5707963267948966, 1.5707963267948966]\n" + SHORT
+    )
+    code, err = cli(capsys, "sim", scen, "--controller", "pid", "--platform", plat)
+    one_line_error(code, err)
+    assert "contact points" in err
+    # Met during a run (not at the start), the least-squares fit no longer fails either.
+    twist, res = __import__("icmplan").estimate_twist(p, [-np.pi / 2, np.pi / 2], [0.1, 0.1])
+    assert np.all(np.isfinite(twist)) and np.isfinite(res)
+
+
+# --------------------------------------------------------------------------- item 9
+def test_item9_csv_with_only_negative_times(tmp_path: Path, capsys: Any) -> None:
+    f = write(tmp_path / "neg.csv", "t,vx,vy,omega\n-2,0.1,0,0\n-1,0.1,0,0\n")
+    one_line_error(*cli(capsys, "sim", f, "--controller", "raw"))
+
+
+def _plan_file(tmp_path: Path, p: Platform, name: str, twist: np.ndarray) -> Path:
+    from icmplan.runfile import Run
+
+    n, w = len(twist), p.n_wheels
+    z = np.zeros((n, w))
+    run = Run(
+        t=np.arange(n) * p.dt, cmd=twist, twist=twist, icm=np.zeros((n, 3)), steer=z,
+        steer_rate=z, steer_accel=z, wheel_speed=z, wheel_accel=z, pose=np.zeros((n, 3)),
+        slip=np.zeros(n), mode=np.zeros(n, dtype=int), solve_ms=np.zeros(n),
+        meta={"dt": p.dt, "limits": {}, "platform": p.to_dict()},
+    )  # fmt: skip
+    path = tmp_path / name
+    run.save(path)
+    return path
+
+
+def test_item9_reference_at_another_rate_or_with_nan(tmp_path: Path, capsys: Any) -> None:
+    scen = write(tmp_path / "s.toml", SHORT)
+    fast = write(tmp_path / "fast.toml", COB.to_toml().replace("50.0", "100.0"))
+    ref = _plan_file(tmp_path, COB, "plan50.npz", np.tile([0.2, 0.0, 0.0], (20, 1)))
+    code, err = cli(capsys, "sim", scen, "--reference", ref, "--platform", fast)
+    one_line_error(code, err)
+    assert "50 Hz" in err and "100 Hz" in err
+    twist = np.tile([0.2, 0.0, 0.0], (20, 1))
+    twist[7, 2] = np.nan
+    ref = _plan_file(tmp_path, COB, "plan_nan.npz", twist)
+    code, err = cli(capsys, "sim", scen, "--reference", ref)
+    one_line_error(code, err)
+    assert "row 7" in err
+
+
+def test_item9_geometry_at_1e154_and_strict_json(tmp_path: Path, capsys: Any) -> None:
+    from icmplan.runfile import write_summary_json
+
+    text = COB.to_toml().replace("x = 0.235", "x = 1e154", 1)
+    plat = write(tmp_path / "huge.toml", text)
+    scen = write(tmp_path / "s.toml", SHORT)
+    code, err = cli(capsys, "sim", scen, "--controller", "raw", "--platform", plat)
+    one_line_error(code, err)
+    assert "'x'" in err
+    js = tmp_path / "s.json"
+    write_summary_json({"a": math.nan, "b": [1.0, math.inf]}, js)
+
+    def reject(token: str) -> None:
+        raise ValueError(token)
+
+    assert json.loads(js.read_text(), parse_constant=reject) == {"a": None, "b": [1.0, None]}
+
+
+# --------------------------------------------------------------------------- item 10
+_KIN = st.sampled_from(["twist_to_icm", "icm_to_twist", "wheel_setpoints", "estimate_twist"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    fn=_KIN,
+    seed=st.integers(0, 2**32 - 1),
+    bad=st.sampled_from([math.nan, math.inf, -math.inf]),
+    lead=st.sampled_from([(), (1,), (5,), (2, 3)]),
+)
+def test_item10_property_kinematics_rejects_nan_and_inf(
+    fn: str, seed: int, bad: float, lead: tuple[int, ...]
+) -> None:
+    import icmplan.kinematics as kin
+
+    rng = np.random.default_rng(seed)
+    w = COB.n_wheels
+    a3 = rng.normal(size=(*lead, 3))
+    aw = rng.normal(size=(*lead, w))
+    which = int(rng.integers(0, 2))
+    target = a3 if (fn in ("twist_to_icm", "icm_to_twist") or which == 0) else aw
+    if fn == "estimate_twist":
+        target = aw if which == 0 else aw.copy()
+    target.flat[int(rng.integers(0, target.size))] = bad
+    calls = {
+        "twist_to_icm": lambda: kin.twist_to_icm(a3, COB.d_max),
+        "icm_to_twist": lambda: kin.icm_to_twist(a3, COB.d_max),
+        "wheel_setpoints": lambda: kin.wheel_setpoints(COB, a3, aw),
+        "estimate_twist": lambda: kin.estimate_twist(COB, aw, target if which else aw),
+    }
+    with pytest.raises(InputError, match="NaN or infinite"):
+        calls[fn]()
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    d_max=st.sampled_from([0.0, -1.0, math.nan, math.inf]),
+    n=st.integers(1, 8).filter(lambda n: n not in (1, 4)),
+    scale=st.floats(1e150, 1e300),
+)
+def test_item10_property_d_max_wheel_count_and_overflow(d_max: float, n: int, scale: float) -> None:
+    import icmplan.kinematics as kin
+
+    with pytest.raises(InputError, match="d_max"):
+        kin.twist_to_icm([0.1, 0.0, 0.0], d_max)
+    with pytest.raises(InputError, match="d_max"):
+        kin.icm_to_twist([0.1, 0.0, 0.0], d_max)
+    with pytest.raises(InputError, match="one per wheel"):
+        kin.wheel_setpoints(COB, [0.1, 0.0, 0.0], np.zeros(n))
+    with pytest.raises(InputError, match="one per wheel"):
+        kin.estimate_twist(COB, np.zeros(n), np.zeros(n))
+    icm = kin.twist_to_icm([scale, scale, 0.0], 1.0)  # rho by hypot: no overflow to inf
+    assert np.isfinite(icm[0]) and icm[0] == pytest.approx(math.sqrt(2) * scale)
+
+
+def test_item10_casadi_symbols_still_pass() -> None:
+    import casadi as ca
+
+    import icmplan.kinematics as kin
+
+    x = ca.SX.sym("x", 3)
+    s = ca.SX.sym("s", COB.n_wheels)
+    icm = kin.twist_to_icm(x, COB.d_max)
+    steer, speed = kin.wheel_setpoints(COB, icm, s)
+    f = ca.Function("f", [x, s], [kin.icm_to_twist(icm, COB.d_max), speed])
+    out = f([0.3, 0.1, 0.2], np.zeros(4))
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), [0.3, 0.1, 0.2], atol=1e-12)
+    mx = ca.MX.sym("m", 3)
+    assert isinstance(kin.twist_to_icm(mx, COB.d_max), ca.MX)
+
+
+def test_item10_wheels_closer_than_1mm() -> None:
+    with pytest.raises(InputError, match="coincident steering axes"):
+        Platform("close", (Wheel("a", 0.0, 0.0, 0.05), Wheel("b", 1.4e-6, 0.0, 0.05)), COB.limits)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"w_track": -1.0}, "w_track"),
+        ({"w_track": math.nan}, "w_track"),
+        ({"w_lateral": math.inf}, "w_lateral"),
+        ({"options": {"ipopt.no_such_option": 1}}, "option"),
+    ],
+)
+def test_item10_mpc_settings(kw: dict[str, Any], match: str) -> None:
+    with pytest.raises(InputError, match=match) as info:
+        make_controller("mpc", COB, **kw)
+    assert "\n" not in str(info.value)
+
+
+# --------------------------------------------------------------------------- item 11
+def test_item11_messages_that_misled(tmp_path: Path, capsys: Any) -> None:
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes("t,vx,vy,omega\n0,0.1,0,0\n0.2,0.1,0,0\n".encode("utf-8-sig"))
+    code, err = cli(capsys, "sim", bom, "--controller", "raw", "--no-smooth")
+    assert code == 0, err
+    folder = tmp_path / "x.csv"
+    folder.mkdir()
+    code, err = cli(capsys, "sim", folder, "--controller", "raw")
+    one_line_error(code, err)
+    assert "is a directory" in err
+    scen = write(tmp_path / "three.toml", "initial_steer = [0.1, 0.2, 0.3]\n" + SHORT)
+    code, err = cli(capsys, "sim", scen, "--controller", "raw")
+    one_line_error(code, err)
+    assert str(scen) in err and "initial_steer" in err
