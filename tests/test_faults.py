@@ -785,7 +785,7 @@ def test_item10_casadi_symbols_still_pass() -> None:
     x = ca.SX.sym("x", 3)
     s = ca.SX.sym("s", COB.n_wheels)
     icm = kin.twist_to_icm(x, COB.d_max)
-    steer, speed = kin.wheel_setpoints(COB, icm, s)
+    _, speed = kin.wheel_setpoints(COB, icm, s)
     f = ca.Function("f", [x, s], [kin.icm_to_twist(icm, COB.d_max), speed])
     out = f([0.3, 0.1, 0.2], np.zeros(4))
     np.testing.assert_allclose(np.asarray(out[0]).ravel(), [0.3, 0.1, 0.2], atol=1e-12)
