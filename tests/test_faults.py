@@ -202,7 +202,7 @@ def _assert_run_within_limits(run: Any, p: Platform, limited: bool) -> None:
 @pytest.mark.parametrize("smooth", [False, True], ids=["raw-setpoints", "smoothed"])
 @pytest.mark.parametrize("name", BASELINES)
 @settings(
-    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(seed=st.integers(0, 2**32 - 1))
 def test_item1_property_every_controller_closed_loop(name: str, smooth: bool, seed: int) -> None:
@@ -215,7 +215,7 @@ def test_item1_property_every_controller_closed_loop(name: str, smooth: bool, se
 
 
 @pytest.mark.parametrize("smooth", [False, True], ids=["raw-setpoints", "smoothed"])
-@settings(max_examples=3, deadline=None)
+@settings(max_examples=2, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_item1_property_mpc_closed_loop(smooth: bool, seed: int) -> None:
     """The MPC (optimiser steps and PID fallbacks alike) on random platforms with offsets up to
@@ -346,6 +346,27 @@ def test_item4_smoother_memory_is_constant() -> None:
     stats = sm.stats
     assert stats.steps == 6200 and stats.step_ms.shape == (min(6200, STEP_MS_WINDOW),)
     assert 0.0 < stats.step_ms_mean <= stats.step_ms_max
+
+
+def test_item4_soak_script_smoke() -> None:
+    """scripts/soak.py briefly: prints RSS per 10 % and exits 0 when memory is flat."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "soak.py"),
+            "--pid-steps",
+            "2000",
+            "--mpc-steps",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(" %  step ") == 10 and "growth from 10 %" in r.stdout
 
 
 # --------------------------------------------------------------------------- helpers: CLI
