@@ -84,12 +84,12 @@ def handle_interrupts() -> Iterator[None]:
     _pending = None
     old: dict[int, Any] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
-        old[sig] = signal.signal(sig, _handler)
+        old[int(sig)] = signal.signal(sig, _handler)
     try:
         yield
     finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+        for num, h in old.items():
+            signal.signal(num, h)
         _pending = None
 
 

@@ -18,7 +18,7 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 from icmplan import plots, sim
 from icmplan.controllers import CONTROLLER_NAMES, make_controller
@@ -221,7 +221,11 @@ def _swap_in(new: Path, out: Path) -> None:
 def _write_text(path: Path, text: str) -> None:
     """Write ``text`` atomically: a temporary file beside ``path`` renamed onto it."""
     data = text.encode("utf-8")
-    write_atomically([(path, lambda f: f.write(data))])
+
+    def write(f: IO[bytes]) -> None:
+        f.write(data)
+
+    write_atomically([(path, write)])
 
 
 # --------------------------------------------------------------------------- table

@@ -452,6 +452,8 @@ class RuckigSmoother:
         self._raw_steer: list[list[float]] = [[0.0] * w] * 3
         self._raw_speed: list[list[float]] = [[0.0] * w] * 3
         self._ms = np.zeros(STEP_MS_WINDOW)
+        self._ms_sum = self._ms_max = 0.0
+        self._clipped = 0
         self._reset_stats()
 
     # ------------------------------------------------------------------ interface
