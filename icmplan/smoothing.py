@@ -71,6 +71,18 @@ Failures
   steering rate and drive speed to zero together within the limits, and resumes from that state
   when finite setpoints return (counted as ``hold_steps``).
 
+Working limits and the final clip
+---------------------------------
+Ruckig is given working limits no higher than the platform's and capped to the scale of the
+setpoints seen since ``reset`` (:meth:`RuckigSmoother._grow_limits`): with limits many orders
+of magnitude beyond the motion of one period (steering rate 1e3, acceleration 1e6, jerk 1e9)
+it fails, and the fallback's coarse jerk grid then emitted 931 m/s for a 0.3 m/s command. Every
+output then goes through :func:`icmplan.limits.clip_setpoints` from the previous output, which
+also enforces the drive motor's bound with its compensation term (SPEC §2) that Ruckig does not
+know; the drive targets are kept within that bound, and where the clip still acts the hard
+limits win over the jerk bound for that step (``stats.clipped``; Ruckig continues from the
+clipped state).
+
 The measured ``state`` is used by ``reset`` only: the wheel modules execute a feasible stream
 exactly, so the smoother's own output is the state Ruckig needs.
 
