@@ -273,8 +273,9 @@ def test_item2_generous_limits_pass_the_pid_stream_unchanged(limits: tuple[float
 )
 def test_item2_property_smoother_never_asks_for_a_speed(seed: int, exps: list[float]) -> None:
     """Limits anywhere in 1e-2…1e9: the output is within every rate, acceleration and speed
-    limit, never faster than the fastest speed the controller asked so far, and where every
-    limit is far above what the stream needs it is the stream itself."""
+    limit, never faster than the fastest speed the controller asked so far (up to the jerk
+    limit's overshoot and one of the controller's steps), and where every limit is far above
+    what the stream needs it is the stream itself."""
     rng = np.random.default_rng(seed)
     sr, sa, sj, dv, da, dj = (10.0**e for e in exps)
     p = COB.with_limits(
@@ -306,10 +307,14 @@ def test_item2_property_smoother_never_asks_for_a_speed(seed: int, exps: list[fl
         out_v.append(sp.speed)
     v = np.array(out_v)
     asked = np.maximum.accumulate(np.max(np.abs(raw.wheel_speed), axis=1))
-    # A jerk-limited drive overshoots its target by a²/(2·jerk) at most, a its acceleration.
+    # A jerk-limited drive overshoots its target by a²/(2·jerk) at most, a its acceleration;
+    # aiming at the raw stream's rate (its extrapolation) and synchronised with the steering it
+    # may also lead the stream by up to one of the controller's own steps.
     acc = np.abs(np.diff(np.vstack([np.zeros((1, w)), v]), axis=0)) / p.dt
     overshoot = np.maximum.accumulate(np.max(acc, axis=1)) ** 2 / (2 * dj)
-    assert np.all(np.max(np.abs(v), axis=1) <= asked * (1 + 1e-9) + overshoot + 1e-12)
+    raw_v = np.vstack([np.zeros((1, w)), raw.wheel_speed])
+    lead = np.maximum.accumulate(np.max(np.abs(np.diff(raw_v, axis=0)), axis=1))
+    assert np.all(np.max(np.abs(v), axis=1) <= asked * (1 + 1e-9) + overshoot + lead + 1e-12)
     # Where the limits are 100× what the raw stream needs (from rest), it passes unchanged.
     s = np.vstack([np.zeros((3, w)), raw.steer])
     vv = np.vstack([np.zeros((2, w)), raw.wheel_speed])
