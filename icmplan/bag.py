@@ -47,19 +47,19 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import struct
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
 from icmplan.errors import InputError
+from icmplan.fileio import atomic_write
 
 if TYPE_CHECKING:
     from icmplan.platform import Platform
@@ -73,6 +73,7 @@ __all__ = [
     "read_run_mcap",
     "read_twists",
     "require_ros",
+    "run_mcap_writer",
     "write_run_mcap",
 ]
 
@@ -393,13 +394,21 @@ def _platform_of(run: Any) -> Platform:
 def write_run_mcap(
     run: Any, path: str | Path, *, platform: Platform | None = None, stamp: float = 0.0
 ) -> None:
-    """Write ``run`` as a ROS 2 bag in one MCAP file at ``path``, atomically.
+    """Write ``run`` as a ROS 2 bag in one MCAP file at ``path``, atomically
+    (:func:`icmplan.fileio.atomic_write` of :func:`run_mcap_writer`); arguments as there."""
+    atomic_write(path, run_mcap_writer(run, path, platform=platform, stamp=stamp))
+
+
+def run_mcap_writer(
+    run: Any, path: str | Path, *, platform: Platform | None = None, stamp: float = 0.0
+) -> Callable[[IO[bytes]], None]:
+    """A function writing ``run`` as a ROS 2 bag (one MCAP file) to an open binary file, for
+    :func:`icmplan.fileio.atomic_write_many`, which replaces several outputs together.
 
     Parameters
     ----------
     run : Run
-    path : path of the ``.mcap`` file; a temporary folder beside it is renamed away, so
-        ``path`` is either the old file or the complete new one.
+    path : the ``.mcap`` file it is for (checked, and its folder holds the temporary bag).
     platform : Platform, optional
         Joint names, steering zeros and geometry; default: from ``run.meta['platform']``.
     stamp : float
@@ -568,109 +577,110 @@ def write_run_mcap(
             ],
         )  # fmt: skip
 
-    try:
-        tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
-    except OSError as exc:
-        raise InputError(f"{target}: cannot write output ({exc.strerror or exc})") from None
-    try:
-        bagdir = tmpdir / "bag"
-        with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+    def write(f: IO[bytes]) -> None:
+        # rosbags writes a bag folder; its one MCAP file is copied into the output.
+        with tempfile.TemporaryDirectory(prefix=f".{target.name}.", dir=target.parent) as tmp:
+            tmpdir = Path(tmp)
+            bagdir = tmpdir / "bag"
+            with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
 
-            def conn(topic: str, typename: str, qos: Any = ()) -> Any:
-                return writer.add_connection(
-                    topic, typename, typestore=ts, offered_qos_profiles=qos
+                def conn(topic: str, typename: str, qos: Any = ()) -> Any:
+                    return writer.add_connection(
+                        topic, typename, typestore=ts, offered_qos_profiles=qos
+                    )
+
+                c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
+                c_cmd = conn("/cmd_vel", "geometry_msgs/msg/TwistStamped")
+                c_set = conn("/icmplan/wheel_setpoints", "sensor_msgs/msg/JointState")
+                c_act = (
+                    conn("/joint_states", "sensor_msgs/msg/JointState")
+                    if actual is not None
+                    else None
                 )
+                c_odom = conn("/odom", "nav_msgs/msg/Odometry")
+                c_tf = conn("/tf", "tf2_msgs/msg/TFMessage")
+                c_mark = conn("/icmplan/markers", "visualization_msgs/msg/MarkerArray")
+                c_slip = conn("/icmplan/slip", "std_msgs/msg/Float64")
+                c_mode = conn("/icmplan/mode", "std_msgs/msg/Int32")
+                c_run = conn(_RUN_TOPIC, "std_msgs/msg/Float64MultiArray")
 
-            c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
-            c_cmd = conn("/cmd_vel", "geometry_msgs/msg/TwistStamped")
-            c_set = conn("/icmplan/wheel_setpoints", "sensor_msgs/msg/JointState")
-            c_act = (
-                conn("/joint_states", "sensor_msgs/msg/JointState") if actual is not None else None
-            )
-            c_odom = conn("/odom", "nav_msgs/msg/Odometry")
-            c_tf = conn("/tf", "tf2_msgs/msg/TFMessage")
-            c_mark = conn("/icmplan/markers", "visualization_msgs/msg/MarkerArray")
-            c_slip = conn("/icmplan/slip", "std_msgs/msg/Float64")
-            c_mode = conn("/icmplan/mode", "std_msgs/msg/Int32")
-            c_run = conn(_RUN_TOPIC, "std_msgs/msg/Float64MultiArray")
+                def put(c: Any, k: int, msg: Any) -> None:
+                    writer.write(c, int(stamps[k]) if n else t0, ts.serialize_cdr(msg, c.msgtype))
 
-            def put(c: Any, k: int, msg: Any) -> None:
-                writer.write(c, int(stamps[k]) if n else t0, ts.serialize_cdr(msg, c.msgtype))
-
-            put(c_meta, 0, m.make("std_msgs/msg/String", data=meta_text))
-            dim = m.make(
-                "std_msgs/msg/MultiArrayDimension", label="row", size=rows.shape[1],
-                stride=rows.shape[1],
-            )  # fmt: skip
-            row_layout = m.make("std_msgs/msg/MultiArrayLayout", dim=[dim], data_offset=0)
-            for k in range(n):
-                cmd, tw, pose = run.cmd[k], run.twist[k], run.pose[k]
-                put(
-                    c_cmd,
-                    k,
-                    m.make(
-                        "geometry_msgs/msg/TwistStamped",
-                        header=header(k, "base_link"),
-                        twist=m.make(
-                            "geometry_msgs/msg/Twist",
-                            linear=vec(cmd[0], cmd[1]),
-                            angular=vec(0, 0, cmd[2]),
-                        ),
-                    ),
-                )
-                put(c_set, k, joint_state(k, setpoints[k]))
-                if c_act is not None and actual is not None:
-                    put(c_act, k, joint_state(k, actual[k]))
-                pose_msg = m.make(
-                    "geometry_msgs/msg/Pose",
-                    position=vec(pose[0], pose[1], kind="Point"),
-                    orientation=quat(pose[2]),
-                )
-                put(
-                    c_odom,
-                    k,
-                    m.make(
-                        "nav_msgs/msg/Odometry",
-                        header=header(k, "odom"),
-                        child_frame_id="base_link",
-                        pose=m.make("geometry_msgs/msg/PoseWithCovariance", pose=pose_msg),
-                        twist=m.make(
-                            "geometry_msgs/msg/TwistWithCovariance",
+                put(c_meta, 0, m.make("std_msgs/msg/String", data=meta_text))
+                dim = m.make(
+                    "std_msgs/msg/MultiArrayDimension", label="row", size=rows.shape[1],
+                    stride=rows.shape[1],
+                )  # fmt: skip
+                row_layout = m.make("std_msgs/msg/MultiArrayLayout", dim=[dim], data_offset=0)
+                for k in range(n):
+                    cmd, tw, pose = run.cmd[k], run.twist[k], run.pose[k]
+                    put(
+                        c_cmd,
+                        k,
+                        m.make(
+                            "geometry_msgs/msg/TwistStamped",
+                            header=header(k, "base_link"),
                             twist=m.make(
                                 "geometry_msgs/msg/Twist",
-                                linear=vec(tw[0], tw[1]),
-                                angular=vec(0, 0, tw[2]),
+                                linear=vec(cmd[0], cmd[1]),
+                                angular=vec(0, 0, cmd[2]),
                             ),
                         ),
-                    ),
-                )
-                tf = m.make(
-                    "geometry_msgs/msg/TransformStamped",
-                    header=header(k, "odom"),
-                    child_frame_id="base_link",
-                    transform=m.make(
-                        "geometry_msgs/msg/Transform",
-                        translation=vec(pose[0], pose[1]),
-                        rotation=quat(pose[2]),
-                    ),
-                )
-                put(c_tf, k, m.make("tf2_msgs/msg/TFMessage", transforms=[tf]))
-                put(c_mark, k, markers(k))
-                put(c_slip, k, m.make("std_msgs/msg/Float64", data=float(run.slip[k])))
-                put(c_mode, k, m.make("std_msgs/msg/Int32", data=int(run.mode[k])))
-                put(
-                    c_run,
-                    k,
-                    m.make("std_msgs/msg/Float64MultiArray", layout=row_layout, data=rows[k]),
-                )
-        files = list(bagdir.glob("*.mcap"))
-        if len(files) != 1:
-            raise InputError(f"{target}: rosbags wrote {len(files)} MCAP files, expected one")
-        os.replace(files[0], target)
-    except OSError as exc:
-        raise InputError(f"{target}: cannot write output ({exc.strerror or exc})") from None
-    finally:
-        shutil.rmtree(tmpdir, ignore_errors=True)
+                    )
+                    put(c_set, k, joint_state(k, setpoints[k]))
+                    if c_act is not None and actual is not None:
+                        put(c_act, k, joint_state(k, actual[k]))
+                    pose_msg = m.make(
+                        "geometry_msgs/msg/Pose",
+                        position=vec(pose[0], pose[1], kind="Point"),
+                        orientation=quat(pose[2]),
+                    )
+                    put(
+                        c_odom,
+                        k,
+                        m.make(
+                            "nav_msgs/msg/Odometry",
+                            header=header(k, "odom"),
+                            child_frame_id="base_link",
+                            pose=m.make("geometry_msgs/msg/PoseWithCovariance", pose=pose_msg),
+                            twist=m.make(
+                                "geometry_msgs/msg/TwistWithCovariance",
+                                twist=m.make(
+                                    "geometry_msgs/msg/Twist",
+                                    linear=vec(tw[0], tw[1]),
+                                    angular=vec(0, 0, tw[2]),
+                                ),
+                            ),
+                        ),
+                    )
+                    tf = m.make(
+                        "geometry_msgs/msg/TransformStamped",
+                        header=header(k, "odom"),
+                        child_frame_id="base_link",
+                        transform=m.make(
+                            "geometry_msgs/msg/Transform",
+                            translation=vec(pose[0], pose[1]),
+                            rotation=quat(pose[2]),
+                        ),
+                    )
+                    put(c_tf, k, m.make("tf2_msgs/msg/TFMessage", transforms=[tf]))
+                    put(c_mark, k, markers(k))
+                    put(c_slip, k, m.make("std_msgs/msg/Float64", data=float(run.slip[k])))
+                    put(c_mode, k, m.make("std_msgs/msg/Int32", data=int(run.mode[k])))
+                    put(
+                        c_run,
+                        k,
+                        m.make("std_msgs/msg/Float64MultiArray", layout=row_layout, data=rows[k]),
+                    )
+
+            files = list(bagdir.glob("*.mcap"))
+            if len(files) != 1:
+                raise InputError(f"{target}: rosbags wrote {len(files)} MCAP files, expected one")
+            with open(files[0], "rb") as src:
+                shutil.copyfileobj(src, f)
+
+    return write
 
 
 def read_run_mcap(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

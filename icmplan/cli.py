@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from icmplan.errors import InputError
+from icmplan.errors import InputError, handle_interrupts, pending_interrupt
 
 __all__ = ["main"]
 
@@ -51,6 +53,26 @@ class Progress:
         if self.drawn:
             self.stream.write("\n")
             self.stream.flush()
+
+
+def _check_paths(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:
+    """InputError when an output path is an input or another output (SPEC §8): writing it
+    would destroy the input, or the one written first."""
+    seen: dict[str, str] = {}
+
+    def key(p: Any) -> str:
+        return os.path.normcase(os.path.realpath(os.fspath(p)))
+
+    for flag, p in inputs.items():
+        if p is not None and Path(p).exists():
+            seen[key(p)] = flag
+    for flag, p in outputs.items():
+        if p is None:
+            continue
+        k = key(p)
+        if k in seen:
+            raise InputError(f"{flag} {p}: is also {seen[k]}; choose another path")
+        seen[k] = flag
 
 
 def _add_platform(p: argparse.ArgumentParser) -> None:
@@ -121,14 +143,13 @@ def _check_out(path: Path | None) -> None:
         require_ros("MCAP output")
 
 
-def _save_run(run: Any, path: Path, platform: Any, stamp: float) -> None:
-    """Write a run as NPZ, or as a ROS 2 bag when ``path`` ends in .mcap."""
+def _run_writer(run: Any, path: Path, platform: Any, stamp: float) -> Any:
+    """The writer of a run file (for ``write_atomically``): NPZ, or a ROS 2 bag for .mcap."""
     if path.suffix.lower() == ".mcap":
-        from icmplan.bag import write_run_mcap
+        from icmplan.bag import run_mcap_writer
 
-        write_run_mcap(run, path, platform=platform, stamp=stamp)
-    else:
-        run.save(path)
+        return run_mcap_writer(run, path, platform=platform, stamp=stamp)
+    return run.writer()
 
 
 def _at_rest(scenario: Any, platform: Any) -> Any:
@@ -299,12 +320,19 @@ def _cache_dir(path: Path) -> Path:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from icmplan.planner import plan
-    from icmplan.runfile import check_writable, format_summary, write_summary_json
-    from icmplan.scenario import load_scenario
+    from icmplan.runfile import check_writable, format_summary, summary_writer, write_atomically
 
     platform = _platform(args)
-    scenario = load_scenario(args.scenario, topic=args.topic, cmd_timeout=args.cmd_timeout)
+    scenario = _scenario(args)
     _check_out(args.out)
+    _check_paths(
+        {"the scenario": args.scenario, "--platform": args.platform},
+        {"--out": args.out, "--json": args.json},
+    )
+    if scenario.initial_steer is not None:
+        from icmplan.sim import initial_angles
+
+        initial_angles(platform, scenario.initial_steer, scenario.source or str(args.scenario))
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
@@ -324,13 +352,16 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     summary = result.summary()
+    outputs: list[tuple[Any, Any]] = []
     if args.json is not None:
-        write_summary_json(summary, args.json)
+        outputs.append((args.json, summary_writer(summary)))
+    if result.run is not None and args.out is not None:
+        outputs.append((args.out, _run_writer(result.run, args.out, platform, args.stamp)))
+    if outputs:
+        write_atomically(outputs)
     if result.run is None:
         print(f"icmplan: no plan: {result.message}", file=sys.stderr)
         return 1
-    if args.out is not None:
-        _save_run(result.run, args.out, platform, args.stamp)
     if figure_paths:
         from icmplan import plots
 
@@ -381,10 +412,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from icmplan.report import run_compare
+    from icmplan.scenario import safe_name
 
     platform = _platform(args)
     scenario = _at_rest(_scenario(args), platform)
-    out = args.out if args.out is not None else Path("out") / scenario.name
+    # The scenario's name comes from a file: it never chooses a path outside out/ (SPEC §8).
+    out = args.out if args.out is not None else Path("out") / safe_name(scenario.name)
     bars: list[Progress] = []
 
     def progress(name: str) -> Progress:
@@ -413,8 +446,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import numpy as np
 
     from icmplan.controllers import make_controller
-    from icmplan.runfile import check_writable, format_summary, summarize, write_summary_json
-    from icmplan.sim import simulate
+    from icmplan.kinematics import wrap_angle
+    from icmplan.runfile import (
+        check_writable,
+        format_summary,
+        summarize,
+        summary_writer,
+        write_atomically,
+    )
+    from icmplan.sim import initial_angles, simulate
 
     platform = _platform(args)
     scenario = _at_rest(_scenario(args), platform)
@@ -434,16 +474,36 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             f"{args.scenario}: a [poses] task has no commands to simulate; "
             "plan it with 'icmplan plan' and run the plan with 'icmplan sim --reference'"
         )
+    _check_paths(
+        {"the scenario": args.scenario, "--platform": args.platform, "--reference": args.reference},
+        {"--out": args.out, "--json": args.json},
+    )
     for path in (args.out, args.json):
         if path is not None:
             check_writable(path)
     initial_steer = scenario.initial_steer
     preview = None
     if plan is not None:  # the plan's twist is the command, previewed; start where it starts
+        src = args.reference
+        if abs(plan.dt - platform.dt) > 1e-9 * platform.dt:
+            raise InputError(
+                f"--reference {src}: recorded at {1 / plan.dt:g} Hz, but the platform runs at "
+                f"{platform.control_rate:g} Hz (it would play at the wrong speed)"
+            )
+        if plan.n_wheels != platform.n_wheels:
+            raise InputError(
+                f"--reference {src}: a plan for {plan.n_wheels} wheels, the platform has "
+                f"{platform.n_wheels}"
+            )
         commands = np.asarray(plan.twist)
+        if not np.all(np.isfinite(commands)) or not np.all(np.isfinite(plan.initial_steer)):
+            row = int(np.argmax(~np.all(np.isfinite(commands), axis=1)))
+            raise InputError(f"--reference {src}: NaN or infinite twist (row {row})")
         preview = commands
         initial_steer = tuple(float(a) for a in plan.initial_steer)
+        initial_angles(platform, initial_steer, f"--reference {src}")
     else:
+        initial_angles(platform, initial_steer, scenario.source or str(args.scenario))
         _, commands = scenario.sample(platform.dt)
     kw = {"solver": args.mpc_solver} if args.controller == "mpc" else {}
     controller = make_controller(args.controller, platform, **kw)
@@ -469,14 +529,19 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if ref is not None:  # simulated from the origin: into the plan's world frame
         run = ref.place(run)
     summary = summarize(run)
+    # Both outputs complete before either replaces an earlier file (a full disk on the second
+    # must not have replaced the first).
+    outputs: list[tuple[Any, Any]] = []
     if args.out is not None:
-        _save_run(run, args.out, platform, args.stamp)
+        outputs.append((args.out, _run_writer(run, args.out, platform, args.stamp)))
     if args.json is not None:
-        write_summary_json(summary, args.json)
+        outputs.append((args.json, summary_writer(summary)))
+    if outputs:
+        write_atomically(outputs)
     print(format_summary([(args.controller, summary)]))
     if plan is not None:
         gap = np.asarray(run.pose[-1]) - np.asarray(plan.pose[-1])
-        dh = (float(gap[2]) + np.pi) % (2 * np.pi) - np.pi
+        dh = float(wrap_angle(gap[2]))
         print(
             f"final pose vs plan: {1e3 * float(np.hypot(gap[0], gap[1])):.2f} mm, "
             f"{1e3 * abs(dh):.2f} mrad"
@@ -489,14 +554,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
-    try:
-        return func(args)
-    except InputError as exc:
-        print(f"icmplan: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("icmplan: interrupted", file=sys.stderr)
-        return 130
+    # SIGINT and SIGTERM: one line, exit 130/143, whatever was running (SPEC §8). Inside a
+    # CasADi solve the interrupt comes back as another exception; the recorded signal decides.
+    with handle_interrupts():
+        try:
+            return func(args)
+        except BaseException as exc:
+            signum = pending_interrupt()
+            if signum is None and isinstance(exc, KeyboardInterrupt):
+                signum = getattr(exc, "signum", int(signal.SIGINT))
+            if signum is not None:
+                print("icmplan: interrupted", file=sys.stderr)
+                return 128 + int(signum)
+            if isinstance(exc, InputError):
+                print(f"icmplan: error: {exc}", file=sys.stderr)
+                return 2
+            raise
 
 
 if __name__ == "__main__":

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO
 
-from icmplan.errors import InputError
+from icmplan.errors import InputError, deferred_interrupts
 
-__all__ = ["atomic_write", "atomic_write_text", "probe_folder"]
+__all__ = ["apply_umask", "atomic_write", "atomic_write_many", "atomic_write_text", "probe_folder"]
 
 
 def _umask() -> int:
@@ -58,6 +58,12 @@ def probe_folder(folder: str | Path, path: str | Path, what: str = "output") -> 
     _unlink_quietly(probe)
 
 
+def apply_umask(path: str | Path, directory: bool = False) -> None:
+    """Give a file (or folder) we created the mode the user's umask asks for: ``0o666 & ~umask``
+    (``0o777 & ~umask`` for a folder), as a plain ``open(path, "w")`` would."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+
+
 def atomic_write(
     path: str | Path, write: Callable[[IO[bytes]], None], what: str = "output"
 ) -> Path:
@@ -84,25 +90,51 @@ def atomic_write(
         left as it was and no temporary file is left behind. Any other exception from ``write``
         propagates, with the same clean-up.
     """
-    p = Path(path)
+    atomic_write_many([(path, write)], what)
+    return Path(path)
+
+
+def atomic_write_many(
+    items: Sequence[tuple[str | Path, Callable[[IO[bytes]], None]]], what: str = "output"
+) -> None:
+    """Write several files as one: each ``write(f)`` fills a temporary file beside its path, and
+    only when all are complete are they renamed onto their paths, with interrupts held back
+    over the renames (:func:`icmplan.errors.deferred_interrupts`). A failure (a full disk, say)
+    or an interrupt before that leaves every path as it was and no temporary file behind.
+
+    Raises
+    ------
+    InputError
+        Naming the path that could not be written. Any other exception from a ``write``
+        propagates, with the same clean-up.
+    """
+    temps: list[tuple[Path, str]] = []
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    except OSError as exc:
-        raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            os.fchmod(f.fileno(), 0o666 & ~_umask())
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except OSError as exc:
-        _unlink_quietly(tmp)
-        raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
+        for path, write in items:
+            p = Path(path)
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+            except OSError as exc:
+                raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
+            temps.append((p, tmp))
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    os.fchmod(f.fileno(), 0o666 & ~_umask())
+                    write(f)
+                    f.flush()
+                    os.fsync(f.fileno())
+            except OSError as exc:
+                raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
+        with deferred_interrupts():
+            for p, tmp in temps:
+                try:
+                    os.replace(tmp, p)
+                except OSError as exc:
+                    raise InputError(f"{p}: cannot write {what} ({exc.strerror})") from None
     except BaseException:
-        _unlink_quietly(tmp)
+        for _, tmp in temps:
+            _unlink_quietly(tmp)
         raise
-    return p
 
 
 def atomic_write_text(path: str | Path, text: str, what: str = "output") -> Path:

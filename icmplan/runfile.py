@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -21,7 +21,7 @@ import numpy as np
 
 from icmplan.checks import VIOLATION_RTOL, over_limit
 from icmplan.errors import InputError
-from icmplan.fileio import atomic_write, probe_folder
+from icmplan.fileio import atomic_write_many, probe_folder
 
 __all__ = [
     "ARRAY_KEYS",
@@ -33,6 +33,8 @@ __all__ = [
     "format_summary",
     "load_run",
     "summarize",
+    "summary_writer",
+    "write_atomically",
     "write_summary_json",
 ]
 
@@ -215,13 +217,18 @@ class Run:
         InputError
             If ``path`` cannot be written (naming it); nothing is left behind.
         """
+        write_atomically([(path, self.writer())])
+
+    def writer(self) -> Callable[[IO[bytes]], None]:
+        """A function writing the run's NPZ bytes to an open binary file (for
+        :func:`write_atomically`, which replaces several outputs together)."""
         data: dict[str, Any] = dict(self.arrays())
         data["meta"] = np.array(_dumps(self.meta))
 
         def write(f: IO[bytes]) -> None:
             np.savez(f, **data)
 
-        atomic_write(check_writable(path), write)
+        return write
 
 
 def _json_default(o: Any) -> Any:
@@ -262,6 +269,18 @@ def check_writable(path: str | Path) -> Path:
     return p
 
 
+def write_atomically(items: Sequence[tuple[str | Path, Callable[[IO[bytes]], None]]]) -> None:
+    """Write several outputs as one (:func:`icmplan.fileio.atomic_write_many`), each path first
+    checked by :func:`check_writable`.
+
+    Raises
+    ------
+    InputError
+        Naming the path that could not be written; every path is then left as it was.
+    """
+    atomic_write_many([(check_writable(p), write) for p, write in items])
+
+
 def load_run(path: str | Path) -> Run:
     """Read a run file written by :meth:`Run.save` (or any NPZ with the SPEC §7 keys), or a
     ``.mcap`` run written by :func:`icmplan.bag.write_run_mcap`.
@@ -288,9 +307,9 @@ def load_run(path: str | Path) -> Run:
         raise InputError(f"{p}: no such run file") from None
     except (OSError, ValueError) as exc:
         raise InputError(f"{p}: not a run file ({exc})") from None
+    if not hasattr(npz, "files"):  # a .npy file: one bare array
+        raise InputError(f"{p}: not a run file (a bare array, not an NPZ archive)")
     with npz:
-        if not hasattr(npz, "files"):
-            raise InputError(f"{p}: not a run file (a bare array, not an NPZ archive)")
         missing = [k for k in (*ARRAY_KEYS, "meta") if k not in npz.files]
         if missing:
             raise InputError(f"{p}: not a run file: missing key '{missing[0]}'")
@@ -416,12 +435,32 @@ def summarize(run: Run) -> dict[str, Any]:
 
 def write_summary_json(summary: Mapping[str, Any], path: str | Path) -> None:
     """Write a summary (or any JSON-serialisable mapping) atomically; InputError if unwritable."""
-    text = _dumps(dict(summary), indent=2) + "\n"
+    write_atomically([(path, summary_writer(summary))])
+
+
+def summary_writer(summary: Mapping[str, Any]) -> Callable[[IO[bytes]], None]:
+    """A function writing the summary as strict JSON (RFC 8259: a non-finite number is
+    written as ``null``) to an open binary file, for :func:`write_atomically`."""
+    text = json.dumps(_finite_json(dict(summary)), default=_json_default, indent=2, allow_nan=False)
+    data = (text + "\n").encode("utf-8")
 
     def write(f: IO[bytes]) -> None:
-        f.write(text.encode("utf-8"))
+        f.write(data)
 
-    atomic_write(check_writable(path), write)
+    return write
+
+
+def _finite_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by None (JSON ``null``)."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite_json(obj.tolist())
+    return obj
 
 
 # (key, unit) rows of the text table, labelled by their JSON keys so the two read alike;

@@ -25,6 +25,7 @@ command whose scaled twist is below ``deadband`` is treated as zero until it exc
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -34,6 +35,7 @@ import numpy as np
 
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
+from icmplan.limits import clip_setpoints
 from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights, ipopt_receding
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
@@ -159,6 +161,10 @@ class MPCSettings:
             raise InputError(f"controller 'mpc': unknown terminal {self.terminal!r}")
         if self.parametrisation not in ("unit", "spherical"):
             raise InputError(f"controller 'mpc': unknown parametrisation {self.parametrisation!r}")
+        for key in ("w_track", "w_steer_accel", "w_drive_accel", "w_steer_rate", "w_lateral"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v < math.inf:
+                raise InputError(f"controller 'mpc': {key} must be ≥ 0 and finite, got {v!r}")
         if not (0.0 <= self.deadband <= self.deadband_exit):
             raise InputError("controller 'mpc': need 0 ≤ deadband ≤ deadband_exit")
         object.__setattr__(self, "options", dict(self.options))
@@ -213,7 +219,13 @@ class MPCController:
         # IPOPT is not stopped at the budget (options={"max_wall_time": ...} would): a late
         # solution is discarded for this step (fallback) but is the best warm start for the
         # next, while a solve cut short leaves an iterate that makes the next one late too.
-        self.ocp = OCP(self.config.ocp_spec(platform))
+        try:
+            self.ocp = OCP(self.config.ocp_spec(platform))
+        except RuntimeError as exc:  # CasADi: an unknown or ill-typed solver option
+            lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
+            hint = next((x for x in lines if "option" in x.lower()), lines[-1] if lines else "")
+            hint = hint.rsplit(".cpp:", 1)[-1].split(": ", 1)[-1]  # drop CasADi's source path
+            raise InputError(f"controller 'mpc': bad solver options: {hint}") from None
         self.preview_steps = self.config.horizon if self.config.preview else 0
         try:
             self.pid = PIDController(platform, PIDSettings(**self.config.pid))
@@ -375,24 +387,10 @@ class MPCController:
         """Setpoints clipped exactly to the limits relative to the measured state.
 
         For an optimiser step this moves them by at most the solver's tolerance; for the
-        fallback it is what keeps the PID's setpoints feasible.
+        fallback it is what keeps the PID's setpoints feasible
+        (:func:`icmplan.limits.clip_setpoints`: the drive-motor bound with its compensation too).
         """
-        lim = self.platform.limits
-        dt = self.platform.dt
-        r0 = np.asarray(state.steer_rate, float)
-        rate = (np.asarray(steer, float) - state.steer) / dt
-        lo = np.maximum(r0 - lim.steer_accel * dt, -lim.steer_rate)
-        hi = np.minimum(r0 + lim.steer_accel * dt, lim.steer_rate)
-        rate = np.clip(rate, lo, np.maximum(lo, hi))
-        new_steer = state.steer + rate * dt
-        v0 = np.asarray(state.speed, float)
-        vlo = np.maximum(v0 - lim.drive_accel * dt, -lim.drive_speed)
-        vhi = np.minimum(v0 + lim.drive_accel * dt, lim.drive_speed)
-        new_speed = np.clip(np.asarray(speed, float), vlo, np.maximum(vlo, vhi))
-        # The drive motor's limit includes the compensation of the steering rate (SPEC §2).
-        comp = self.platform.radii * self.platform.comp_factors * rate
-        new_speed = np.clip(new_speed, -lim.drive_speed - comp, lim.drive_speed - comp)
-        return new_steer, new_speed
+        return clip_setpoints(self.platform, state, steer, speed)
 
     def _fallback(self, t: float, command: np.ndarray, state: WheelState) -> Setpoint:
         sp = self.pid.step(t, command, state)
