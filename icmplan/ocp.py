@@ -62,6 +62,7 @@ condition (``terminal="rest"``: wheels stopped, speeds zero at the end).
 from __future__ import annotations
 
 import contextlib
+import enum
 import math
 import os
 import shutil
@@ -87,6 +88,7 @@ __all__ = [
     "OCPResult",
     "OCPSpec",
     "Parametrisation",
+    "SolveStatus",
     "Solver",
     "Terminal",
     "Weights",
@@ -266,6 +268,18 @@ class OCPSpec:
         SQP steps an RTI solve may take until node 0 is accepted (a command change can need
         two: on the benchmark stream at N = 20, 1 step rejected 1.7 % of steps with p99
         3.9 ms; 2 steps rejected none with p99 6.8 ms).
+    jerk : bool
+        Bound the steering and drive jerk (``limits.steer_jerk``, ``drive_jerk``) as hard
+        rows on the change of acceleration between nodes, node 0 from the wheels' current
+        accelerations (parameters): the plan then satisfies every limit the Ruckig smoother
+        enforces. For IPOPT these are rows on consecutive controls; for fatrop and sqpmethod
+        the accelerations become states (``x = [s, r, v, a_s, a_v]``), so the stage structure
+        is kept. Off by default (the planner's plans and a plain OCP bound rates and
+        accelerations only); the MPC turns it on.
+    jerk_scale : float
+        The jerk rows bound ``jerk_scale·limit`` (0 < scale ≤ 1): a margin for a smoother
+        downstream that interpolates the setpoints in continuous time (Ruckig needs more
+        jerk between samples than their finite differences show).
     track_floor : float
         The tracking error of node k is weighted by ``1/(|t*_cmd,k|² + (floor·drive_speed)²)``:
         relative to the command, so a slow command is steered to as urgently as a fast one,
@@ -286,6 +300,8 @@ class OCPSpec:
     rti: bool = False
     rti_steps: int = 1
     track_floor: float = 0.1
+    jerk: bool = False
+    jerk_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if int(self.horizon) < 1:
@@ -305,6 +321,8 @@ class OCPSpec:
             raise ValueError(f"rti_steps must be ≥ 1, got {self.rti_steps}")
         if self.rti and self.solver != "sqpmethod":
             raise ValueError("rti (real-time iteration) needs solver='sqpmethod'")
+        if not 0.0 < self.jerk_scale <= 1.0:
+            raise ValueError(f"jerk_scale must be in (0, 1], got {self.jerk_scale}")
         if self.slip_penalty is not None and not self.slip_penalty > 0:
             raise ValueError(f"slip_penalty must be positive or None, got {self.slip_penalty}")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
@@ -331,7 +349,39 @@ class OCPSpec:
             "rti": self.rti,
             "rti_steps": self.rti_steps,
             "track_floor": self.track_floor,
+            "jerk": self.jerk,
+            "jerk_scale": self.jerk_scale,
         }
+
+
+class SolveStatus(enum.Enum):
+    """What a solve ended with, whatever the solver (:attr:`OCPResult.code`)."""
+
+    SOLVED = "solved"
+    #: Stopped at its wall- or CPU-time limit (the MPC's deadline); the iterate is returned.
+    TIME_LIMIT = "time_limit"
+    ITERATION_LIMIT = "iteration_limit"
+    INFEASIBLE = "infeasible"
+    #: A real-time iteration whose first node misses its constraints.
+    RTI_REJECTED = "rti_rejected"
+    #: Non-finite iterate, solver exception, or any other failure.
+    FAILED = "failed"
+
+    @classmethod
+    def of(cls, success: bool, status: str) -> SolveStatus:
+        """From a solver's return status string (IPOPT, sqpmethod, fatrop, RTI)."""
+        if status.startswith("RTI_First_Node"):
+            return cls.RTI_REJECTED
+        if success:
+            return cls.SOLVED
+        low = status.lower()
+        if "walltime" in low or "cputime" in low or "time_limit" in low:
+            return cls.TIME_LIMIT
+        if "iteration" in low or "max_iter" in low or low == "solver_ret_limited":
+            return cls.ITERATION_LIMIT
+        if "infeasib" in low:
+            return cls.INFEASIBLE
+        return cls.FAILED
 
 
 @dataclass(frozen=True)
@@ -380,6 +430,8 @@ class OCPResult:
         ``(vx, vy, omega)`` of the plan.
     guess : Guess
         This solution as a starting point (shift it with :meth:`OCP.shift`).
+    code : SolveStatus
+        ``status`` as an enum (solver-independent).
     """
 
     success: bool
@@ -398,6 +450,7 @@ class OCPResult:
     icm: np.ndarray
     twist: np.ndarray
     guess: Guess = field(repr=False)
+    code: SolveStatus = SolveStatus.FAILED
 
     def __repr__(self) -> str:
         return (
@@ -563,7 +616,10 @@ class OCP:
         soft = spec.slip_penalty is not None and spec.solver == "ipopt"
         self.n_slack = 4 * w if soft else 0
         self.nu = 2 * w + 1 + self.nd + self.n_slack
-        self.nx = 3 * w
+        # With jerk rows, structure-exploiting solvers get the accelerations as states (the
+        # rows stay within a stage); IPOPT gets rows on consecutive controls (fewer variables).
+        self._acc_states = spec.jerk and spec.solver != "ipopt"
+        self.nx = 5 * w if self._acc_states else 3 * w
         self.n_stage = self.nu + self.nx
         t0 = time.perf_counter()
         self._build()
@@ -619,7 +675,8 @@ class OCP:
             eq.extend([is_eq] * m)
             return m
 
-        xk = x0
+        xk = ca.vertcat(x0, acc0) if self._acc_states else x0
+        acc_prev: tuple[Any, Any] = (acc0[:w], acc0[w:])
         for k in range(n):
             alpha = ca.SX.sym(f"alpha_{k}", w)
             beta = ca.SX.sym(f"beta_{k}", w)
@@ -638,14 +695,30 @@ class OCP:
                 soft_spd = sig[2 * w : 3 * w] - sig[3 * w :]
                 cost = cost + spec.slip_penalty * ca.sum1(sig)
 
-            s_prev, r_prev, v_prev = xk[:w], xk[w : 2 * w], xk[2 * w :]
+            s_prev, r_prev, v_prev = xk[:w], xk[w : 2 * w], xk[2 * w : 3 * w]
             r_k = r_prev + dt * lim.steer_accel * alpha
             s_k = s_prev + dt * r_k
             v_k = v_prev + dt * lim.drive_accel * beta
             xnext = ca.SX.sym(f"x_{k + 1}", self.nx)
             # dynamics (gap-closing) first, then the path constraints of this stage
-            add_g(xnext - ca.vertcat(s_k, r_k, v_k), 0.0, 0.0, True)
             m = 0
+            acc_s, acc_v = lim.steer_accel * alpha, lim.drive_accel * beta
+            js = spec.jerk_scale * lim.steer_jerk * dt
+            jv = spec.jerk_scale * lim.drive_jerk * dt
+            if self._acc_states:
+                add_g(xnext - ca.vertcat(s_k, r_k, v_k, acc_s, acc_v), 0.0, 0.0, True)
+                # Jerk: the change of acceleration from the previous node (the measured one
+                # for node 0) within jerk·dt, a linear row on this stage's (x_k, u_k).
+                m += add_g(acc_s - xk[3 * w : 4 * w], -js, js, False)
+                m += add_g(acc_v - xk[4 * w :], -jv, jv, False)
+            else:
+                add_g(xnext - ca.vertcat(s_k, r_k, v_k), 0.0, 0.0, True)
+                if spec.jerk:  # IPOPT: rows on consecutive controls (no stage structure)
+                    # normalised like alpha and beta (rows of order 1 for IPOPT's scaling)
+                    na, nb = 1.0 / lim.steer_accel, 1.0 / lim.drive_accel
+                    m += add_g(na * (acc_s - acc_prev[0]), -js * na, js * na, False)
+                    m += add_g(nb * (acc_v - acc_prev[1]), -jv * nb, jv * nb, False)
+            acc_prev = (acc_s, acc_v)
             u = self._direction(dvar)
             tw_dir = unscaled_twist(u, dmax)  # (vx, vy, omega) of the unit direction
             ax, ay = axis_velocities(p, tw_dir)
@@ -682,13 +755,16 @@ class OCP:
             sb = 1e4  # steering angle itself is unbounded (continuous); keep finite for fatrop
             lbx += [-sb] * w + [-lim.steer_rate] * w + [-lim.drive_speed] * w
             ubx += [sb] * w + [lim.steer_rate] * w + [lim.drive_speed] * w
+            if self._acc_states:
+                lbx += [-lim.steer_accel] * w + [-lim.drive_accel] * w
+                ubx += [lim.steer_accel] * w + [lim.drive_accel] * w
             xk = xnext
 
         m = 0
         if spec.terminal in ("steer_stop", "rest"):
             m += add_g(xk[w : 2 * w], 0.0, 0.0, True)
         if spec.terminal == "rest":
-            m += add_g(xk[2 * w :], 0.0, 0.0, True)
+            m += add_g(xk[2 * w : 3 * w], 0.0, 0.0, True)
         ng_stage.append(m)
 
         x = ca.vertcat(*xs)
@@ -966,8 +1042,13 @@ class OCP:
         accelerations from the previous (rate, speed), rho and the ICM direction."""
         lim, dt = self.spec.platform.limits, self.spec.step
         s_k, r_k, v_k = wheels
-        x[self.layout.alpha[k]] = np.clip((r_k - prev[0]) / (lim.steer_accel * dt), -1, 1)
-        x[self.layout.beta[k]] = np.clip((v_k - prev[1]) / (lim.drive_accel * dt), -1, 1)
+        alpha = np.clip((r_k - prev[0]) / (lim.steer_accel * dt), -1, 1)
+        beta = np.clip((v_k - prev[1]) / (lim.drive_accel * dt), -1, 1)
+        x[self.layout.alpha[k]] = alpha
+        x[self.layout.beta[k]] = beta
+        if self._acc_states:
+            x[self.layout.steer_accel[k]] = lim.steer_accel * alpha
+            x[self.layout.drive_accel[k]] = lim.drive_accel * beta
         x[self.layout.rho[k]] = rho
         x[self.layout.direction[k]] = self._dir_vars(u)
         x[self.layout.steer[k]] = s_k
@@ -1008,17 +1089,29 @@ class OCP:
         assert x is not None
         lim = self.spec.platform.limits
         da = self.spec.step * lim.steer_accel
+        # With jerk rows the braking alpha changes by at most jerk·dt/accel per node.
+        js = self.spec.jerk_scale * self.spec.step
+        dj = js * lim.steer_jerk / lim.steer_accel if self.spec.jerk else 2.0
+        djv = js * lim.drive_jerk / lim.drive_accel if self.spec.jerk else 2.0
         for j in range(self.horizon - k, self.horizon):
             r_prev = x[self.layout.rate[j - 1]] if j > 0 else x[self.layout.rate[j]]
             s_prev = x[self.layout.steer[j - 1]] if j > 0 else x[self.layout.steer[j]]
-            alpha = np.clip(-r_prev / da, -1.0, 1.0)
+            a_prev = x[self.layout.alpha[j - 1]] if j > 0 else 0.0
+            b_prev = x[self.layout.beta[j - 1]] if j > 0 else 0.0
+            alpha = np.clip(np.clip(-r_prev / da, a_prev - dj, a_prev + dj), -1.0, 1.0)
+            beta = np.clip(0.0, b_prev - djv, b_prev + djv)
             r_j = r_prev + da * alpha
             x[self.layout.alpha[j]] = alpha
-            x[self.layout.beta[j]] = 0.0
+            x[self.layout.beta[j]] = beta
+            if self._acc_states:
+                x[self.layout.steer_accel[j]] = da / self.spec.step * alpha
+                x[self.layout.drive_accel[j]] = lim.drive_accel * beta
             x[self.layout.rate[j]] = r_j
             x[self.layout.steer[j]] = s_prev + self.spec.step * r_j
             if j > 0:
-                x[self.layout.speed[j]] = x[self.layout.speed[j - 1]]
+                x[self.layout.speed[j]] = (
+                    x[self.layout.speed[j - 1]] + self.spec.step * lim.drive_accel * beta
+                )
         lam_g = guess.lam_g
         if lam_g is not None and len(lam_g) != self.n_g:
             lam_g = None
@@ -1182,6 +1275,7 @@ class OCP:
             icm=icm,
             twist=twist,
             guess=Guess(xv.copy(), lam_x, lam_g),
+            code=SolveStatus.of(ok, status),
         )
 
     def __repr__(self) -> str:

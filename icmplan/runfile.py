@@ -52,8 +52,9 @@ ARRAY_KEYS = (
     "solve_ms",
 )
 #: Optional extra keys: the command before clamping (NaN kept), the steering angles before row 0,
-#: and the wheel modules' actual steering angles and speeds (what the plant did).
-EXTRA_KEYS = ("cmd_raw", "steer_init", "steer_actual", "speed_actual")
+#: the wheel modules' actual steering angles and speeds (what the plant did), and the
+#: controller's own setpoints before smoothing.
+EXTRA_KEYS = ("cmd_raw", "steer_init", "steer_actual", "speed_actual", "ctrl_steer", "ctrl_speed")
 
 #: A setpoint violates its limit when it exceeds it by more than this, relative (SPEC §7).
 VIOLATION_RTOL = 1e-6
@@ -118,6 +119,9 @@ class Run:
     steer_actual, speed_actual : ndarray, shape (n, W), optional
         The wheel modules' steering angles, rad, and drive speeds, m/s, at the end of each
         period (equal to the setpoints where these were feasible).
+    ctrl_steer, ctrl_speed : ndarray, shape (n, W), optional
+        The controller's own steering and speed setpoints before smoothing (equal to
+        ``steer``/``wheel_speed`` without a smoother); older run files do not have them.
     """
 
     t: np.ndarray
@@ -138,6 +142,8 @@ class Run:
     steer_init: np.ndarray | None = None
     steer_actual: np.ndarray | None = None
     speed_actual: np.ndarray | None = None
+    ctrl_steer: np.ndarray | None = None
+    ctrl_speed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)

@@ -252,10 +252,12 @@ def simulate(
         and wheel modules (not to safe-stop rows).
     scenario : str
         Name recorded in ``meta``.
-    preview : array_like, shape (m, 3), optional
-        Commands the controller may preview (default ``commands``); a controller with
-        ``preview_steps = p`` gets rows k..k+p−1 (clamped; padded with the last row; non-finite
-        rows replaced by zero), with row 0 replaced by the clamped command of step k.
+    preview : array_like, shape (m, 3), or True, optional
+        Commands the controller may preview (``True``: ``commands`` themselves); a controller
+        with ``preview_steps = p`` gets rows k..k+p−1 (clamped; padded with the last row;
+        non-finite rows replaced by zero), with row 0 replaced by the clamped command of step
+        k. Default None: no controller sees the future (SPEC §6); one that asks for a
+        preview gets the current command held over its window.
     progress : callable(k, n), optional
         Called after each step with the number of steps done and the total.
 
@@ -284,8 +286,8 @@ def simulate(
 
     p_steps = int(getattr(controller, "preview_steps", 0) or 0)
     prev_all = None
-    if p_steps > 0:
-        src = cmd_raw if preview is None else np.asarray(preview, dtype=float)
+    if p_steps > 0 and preview is not None and preview is not False:
+        src = cmd_raw if preview is True else np.asarray(preview, dtype=float)
         if src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 1:
             raise InputError(f"simulate: preview must have shape (m, 3), got {src.shape}")
         ok = np.all(np.isfinite(src), axis=1)
@@ -308,6 +310,8 @@ def simulate(
     out_icm = np.zeros((n, 3))
     act_steer = np.zeros((n, w))
     act_speed = np.zeros((n, w))
+    ctrl_steer = np.full((n, w), np.nan)  # the controller's own setpoints (NaN: none)
+    ctrl_speed = np.full((n, w), np.nan)
     mode = np.zeros(n, dtype=np.int64)
     solve_ms = np.zeros(n)
     nan_steps = 0
@@ -328,10 +332,15 @@ def simulate(
             if prev_all is not None:
                 window = prev_all[k : k + p_steps].copy()
                 window[0] = cmd[k]
+            elif p_steps > 0:  # no future known: the current command, held
+                window = np.repeat(cmd[k][None], p_steps, axis=0)
             t0 = time.perf_counter()
             sp = controller.step(t, cmd[k].copy(), state, window)
             elapsed = (time.perf_counter() - t0) * 1e3
             solve_ms[k] = sp.solve_ms if sp.solve_ms > 0.0 else elapsed
+            if _finite_setpoint(sp, w):
+                ctrl_steer[k] = sp.steer
+                ctrl_speed[k] = sp.speed
             if smoother is not None and _finite_setpoint(sp, w):
                 sp = smoother.step(sp, state)
             if not _finite_setpoint(sp, w):
@@ -344,6 +353,8 @@ def simulate(
             sp = safe_stop(platform, state, last_icm)
             stopping = True
             mode[k] = int(Mode.OTHER)
+            ctrl_steer[k] = sp.steer
+            ctrl_speed[k] = sp.speed
         else:
             mode[k] = int(sp.mode)
         out_steer[k] = sp.steer
@@ -403,4 +414,6 @@ def simulate(
         steer_init=steer0,
         steer_actual=act_steer,
         speed_actual=act_speed,
+        ctrl_steer=ctrl_steer,
+        ctrl_speed=ctrl_speed,
     )

@@ -85,8 +85,9 @@ def test_deadband_holds_the_wheels_at_noise(cob: Platform) -> None:
     rng = np.random.default_rng(3)
     for k in range(10):
         sp = ctrl.step(k * cob.dt, rng.normal(0.0, 0.003, 3), state)
-        np.testing.assert_allclose(sp.steer, 0.0, atol=1e-9)
-        np.testing.assert_allclose(sp.speed, 0.0, atol=1e-9)
+        # held to within the barrier's interior (2e-8 rad with the jerk rows at 0.25)
+        np.testing.assert_allclose(sp.steer, 0.0, atol=1e-7)
+        np.testing.assert_allclose(sp.speed, 0.0, atol=1e-7)
 
 
 def test_settings_validation_and_factory(cob: Platform) -> None:
@@ -172,5 +173,6 @@ def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Pl
     run = simulate(cob, cmds, ctrl, initial_steer=np.array([0.3, -0.2, 0.1, 0.0]))
     assert np.all(run.mode == int(Mode.OPTIMISER))
     assert summarize(run)["violations"] == 0
-    assert run.slip[0] > 1e-3  # the first setpoints cannot agree yet
-    assert np.max(run.slip[len(t) // 2 :]) < 1e-6
+    assert run.slip[0] > 1e-4  # the first setpoints cannot agree yet (jerk-limited: 2.6e-4)
+    # coordinated again within 0.7 s (0.5 s before the jerk rows; 0.56 s with them)
+    assert np.max(run.slip[int(0.7 * len(t)) :]) < 1e-6

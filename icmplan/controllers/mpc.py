@@ -25,23 +25,45 @@ command whose scaled twist is below ``deadband`` is treated as zero until it exc
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal
 
 import numpy as np
 
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
-from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights, ipopt_receding
+from icmplan.ocp import (
+    OCP,
+    Guess,
+    OCPResult,
+    OCPSpec,
+    Parametrisation,
+    SolveStatus,
+    Terminal,
+    Weights,
+    ipopt_receding,
+)
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
 
-__all__ = ["SOLVERS", "MPCController", "MPCSettings"]
+__all__ = ["MPC_WEIGHTS", "SOLVERS", "MPCController", "MPCSettings", "MPCSolver", "Prediction"]
 
+MPCSolver = Literal["ipopt", "fatrop", "sqpmethod", "rti"]
+#: How the MPC predicts the command over its horizon when it has no preview.
+Prediction = Literal["hold", "extrapolate"]
 #: Values of ``MPCSettings.solver``.
-SOLVERS = ("ipopt", "fatrop", "sqpmethod", "rti")
+SOLVERS: tuple[str, ...] = ("ipopt", "fatrop", "sqpmethod", "rti")
+_PREDICTIONS = ("hold", "extrapolate")
+_TERMINALS = ("none", "steer_stop", "rest")
+_PARAMETRISATIONS = ("unit", "spherical")
+
+#: The MPC's cost weights: the OCP's, with the steering-acceleration weight 3e-3 (a nearly
+#: bang-bang optimum moves a lot per step and overran the budget at 5x slower steering;
+#: notes/mpc.md, fourth session).
+MPC_WEIGHTS = Weights(steer_accel=3e-3)
 
 #: Relative tolerance on the limits when checking the optimiser's first node; beyond it the step
 #: is treated as a solver failure (the run file's violation threshold is 1e-6).
@@ -51,6 +73,39 @@ _CHECK_RTOL = 1e-7
 _COORD_TOL = 1e-9
 #: SQP steps of a real-time-iteration solve that starts off its plan.
 _RTI_RECOVERY = 4
+#: Time a step needs outside the solver's own clock (parameters, checks, the fallback PID), ms:
+#: IPOPT's wall-time limit is the budget minus this, so the step returns within the budget.
+_STEP_OVERHEAD_MS = 1.5
+
+
+def _bad(what: str) -> InputError:
+    return InputError(f"controller 'mpc': {what}")
+
+
+def _number(name: str, value: Any, *, positive: bool = False, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or (positive and not value > 0) or (not positive and value < 0):
+        need = "positive" if positive else "non-negative"
+        tail = " or None" if allow_none else ""
+        raise _bad(f"{name} must be a finite {need} number{tail}, got {value!r}")
+
+
+def _weights(value: Any) -> Weights:
+    if isinstance(value, Weights):
+        w = value
+    elif isinstance(value, Mapping):
+        known = {f.name for f in fields(Weights)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise _bad(f"unknown weights {unknown} (known: {', '.join(sorted(known))})")
+        w = replace(MPC_WEIGHTS, **dict(value))
+    else:
+        raise _bad(f"weights must be a Weights or a dict of its fields, got {value!r}")
+    for f in fields(Weights):
+        _number(f"weights.{f.name}", getattr(w, f.name))
+    return w
 
 
 @dataclass(frozen=True)
@@ -70,21 +125,34 @@ class MPCSettings:
         other.
     rti_steps : int
         SQP steps an ``rti`` solve may take until its first node is accepted
-        (``OCPSpec.rti_steps``). 2 (a second step only when the first is rejected): closed
-        loop at 20 ms, fallback ≤ 0.8 % on every bundled scenario at Care-O-bot's limits
-        (1.5 % with 1), p99 ≤ 9 ms; 1 is the pure real-time iteration (p99 3.9 ms).
+        (``OCPSpec.rti_steps``); 1 is the pure real-time iteration.
     budget_ms : float or None
-        Time budget of one step, ms; None = the control period. A step over it falls back.
+        Time budget of one step, ms; None = the control period. IPOPT is stopped at it (its
+        ``max_wall_time``, less the step's own overhead); a step over it falls back.
     jit : bool
         Compile the NLP functions with the C compiler (needs gcc; see :class:`OCPSpec`).
     preview : bool
-        Use the previewed commands where the simulator gives them (else hold the command).
-    w_track, w_steer_accel, w_drive_accel, w_steer_rate, w_lateral : float
-        Cost weights (:class:`icmplan.ocp.Weights`). The MPC's ``w_steer_accel`` is 3e-3
-        against the OCP's 1e-6: a nearly bang-bang optimum moves a lot per step, and at 5×
-        slower steering its solves overran the budget often enough to spiral into fallbacks
-        (rosette 68 %, near_axis 27 %; with 3e-3 ≤ 1 % on every scenario), while the 90° step
-        stays within 1.02× its bound (notes/mpc.md, fourth session).
+        Use the previewed commands the simulator gives (``icmplan sim --preview`` or
+        ``--reference``). Off by default: a command stream's future is unknown on a robot.
+    predict : "hold" | "extrapolate"
+        Without preview: the command held over the horizon, or extrapolated along its recent
+        rate of change, decaying with ``predict_tau``.
+    predict_tau : float
+        Decay time of the extrapolated rate, s.
+    weights : Weights or dict
+        Cost weights (:class:`icmplan.ocp.Weights`); a dict gives fields over
+        :data:`MPC_WEIGHTS`.
+    jerk : bool
+        Bound the steering and drive jerk in the OCP (``OCPSpec.jerk``), so that the setpoints
+        satisfy every limit the Ruckig smoother enforces. IPOPT only: with the accelerations
+        as stage states (HPIPM's structure) an RTI step took 14 ms instead of 0.5 ms, so
+        ``rti``, ``sqpmethod`` and ``fatrop`` plan without jerk rows (Ruckig then shapes them).
+    jerk_margin : float
+        Fraction of the jerk limits the OCP plans with (``OCPSpec.jerk_scale``; the limits
+        themselves are checked and clipped). Ruckig interpolates the setpoints in continuous
+        time and needs more jerk between samples than their differences show: on slalom at
+        Care-O-bot's limits it moved 93 % of setpoints planned at 1.0 and 0.5 of the limits,
+        7 % at 0.4, 0.7 % at 0.33 and 0.1 % at 0.25 (notes/mpc.md, fifth session).
     lateral_accel : float or None
         Hard bound on ``|v·steer_rate|``, m/s² (None: cost term only).
     terminal : "none" | "steer_stop" | "rest"
@@ -96,8 +164,7 @@ class MPCSettings:
     barrier : float or None
         IPOPT only: its barrier parameter is held at this value
         (:func:`icmplan.ocp.ipopt_receding`), so that each solve warm-starts from a centred
-        plan; None drives it to zero (the exact optimum, which overruns the budget on command
-        changes: fallback 0-77 % of steps against 0-1 % with 1e-4).
+        plan; None drives it to zero (the exact optimum).
     options : dict
         Solver options, over the defaults of :mod:`icmplan.ocp` (and over ``barrier``'s).
     pid : dict
@@ -105,19 +172,19 @@ class MPCSettings:
     """
 
     horizon: int = 20
-    solver: str = "ipopt"
+    solver: MPCSolver = "ipopt"
     rti_steps: int = 2
     budget_ms: float | None = None
     jit: bool = False
-    preview: bool = True
-    w_track: float = 1.0
-    w_steer_accel: float = 3e-3
-    w_drive_accel: float = 1e-6
-    w_steer_rate: float = 3e-2
-    w_lateral: float = 1e-2
+    preview: bool = False
+    predict: Prediction = "hold"
+    predict_tau: float = 0.1
+    weights: Weights = MPC_WEIGHTS
+    jerk: bool = True
+    jerk_margin: float = 0.25
     lateral_accel: float | None = None
-    terminal: str = "none"
-    parametrisation: str = "unit"
+    terminal: Terminal = "none"
+    parametrisation: Parametrisation = "unit"
     deadband: float = 0.01
     deadband_exit: float = 0.02
     barrier: float | None = 1e-4
@@ -126,41 +193,38 @@ class MPCSettings:
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            raise InputError(
-                f"controller 'mpc': horizon must be an integer ≥ 1, got {self.horizon!r}"
-            )
+            raise _bad(f"horizon must be an integer ≥ 1, got {self.horizon!r}")
         if self.solver not in SOLVERS:
-            raise InputError(
-                f"controller 'mpc': solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"
-            )
+            raise _bad(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if (
             isinstance(self.rti_steps, bool)
             or not isinstance(self.rti_steps, int)
             or (self.rti_steps < 1)
         ):
-            raise InputError(
-                f"controller 'mpc': rti_steps must be an integer ≥ 1, got {self.rti_steps!r}"
-            )
-        if self.budget_ms is not None and not (
-            isinstance(self.budget_ms, int | float) and self.budget_ms > 0
-        ):
-            raise InputError(
-                f"controller 'mpc': budget_ms must be positive, got {self.budget_ms!r}"
-            )
-        if self.barrier is not None and not (
-            isinstance(self.barrier, int | float)
-            and not isinstance(self.barrier, bool)
-            and self.barrier > 0
-        ):
-            raise InputError(
-                f"controller 'mpc': barrier must be positive or None, got {self.barrier!r}"
-            )
-        if self.terminal not in ("none", "steer_stop", "rest"):
-            raise InputError(f"controller 'mpc': unknown terminal {self.terminal!r}")
-        if self.parametrisation not in ("unit", "spherical"):
-            raise InputError(f"controller 'mpc': unknown parametrisation {self.parametrisation!r}")
-        if not (0.0 <= self.deadband <= self.deadband_exit):
-            raise InputError("controller 'mpc': need 0 ≤ deadband ≤ deadband_exit")
+            raise _bad(f"rti_steps must be an integer ≥ 1, got {self.rti_steps!r}")
+        _number("budget_ms", self.budget_ms, positive=True, allow_none=True)
+        _number("barrier", self.barrier, positive=True, allow_none=True)
+        _number("lateral_accel", self.lateral_accel, positive=True, allow_none=True)
+        _number("predict_tau", self.predict_tau, positive=True)
+        _number("jerk_margin", self.jerk_margin, positive=True)
+        if self.jerk_margin > 1.0:
+            raise _bad(f"jerk_margin must be at most 1, got {self.jerk_margin!r}")
+        _number("deadband", self.deadband)
+        _number("deadband_exit", self.deadband_exit)
+        for name in ("jit", "preview", "jerk"):
+            if not isinstance(getattr(self, name), bool):
+                raise _bad(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.predict not in _PREDICTIONS:
+            raise _bad(f"predict must be one of {', '.join(_PREDICTIONS)}, got {self.predict!r}")
+        if self.terminal not in _TERMINALS:
+            raise _bad(f"unknown terminal {self.terminal!r} (known: {', '.join(_TERMINALS)})")
+        if self.parametrisation not in _PARAMETRISATIONS:
+            raise _bad(f"unknown parametrisation {self.parametrisation!r}")
+        if not (self.deadband <= self.deadband_exit):
+            raise _bad("need 0 ≤ deadband ≤ deadband_exit")
+        if not isinstance(self.options, Mapping) or not isinstance(self.pid, Mapping):
+            raise _bad("options and pid must be tables (dicts)")
+        object.__setattr__(self, "weights", _weights(self.weights))
         object.__setattr__(self, "options", dict(self.options))
         object.__setattr__(self, "pid", dict(self.pid))
 
@@ -171,26 +235,25 @@ class MPCSettings:
             return {**ipopt_receding(self.barrier), **self.options}
         return dict(self.options)
 
-    def ocp_spec(self, platform: Platform) -> OCPSpec:
-        """The OCP these settings describe."""
+    def ocp_spec(self, platform: Platform, deadline_s: float | None = None) -> OCPSpec:
+        """The OCP these settings describe; ``deadline_s`` = IPOPT's wall-time limit."""
+        opts = self.solver_options()
+        if deadline_s is not None and self.solver == "ipopt":
+            opts.setdefault("max_wall_time", deadline_s)
         return OCPSpec(
             platform,
             horizon=self.horizon,
-            weights=Weights(
-                track=self.w_track,
-                steer_accel=self.w_steer_accel,
-                drive_accel=self.w_drive_accel,
-                steer_rate=self.w_steer_rate,
-                lateral=self.w_lateral,
-            ),
-            solver="sqpmethod" if self.solver == "rti" else self.solver,  # type: ignore[arg-type]
+            weights=self.weights,
+            solver="sqpmethod" if self.solver == "rti" else self.solver,
             rti=self.solver == "rti",
             rti_steps=self.rti_steps,
-            options=self.solver_options(),
-            parametrisation=self.parametrisation,  # type: ignore[arg-type]
+            options=opts,
+            parametrisation=self.parametrisation,
             lateral_accel=self.lateral_accel,
-            terminal=self.terminal,  # type: ignore[arg-type]
+            terminal=self.terminal,
             jit=self.jit,
+            jerk=self.jerk and self.solver == "ipopt",
+            jerk_scale=self.jerk_margin,
         )
 
 
@@ -210,10 +273,14 @@ class MPCController:
         self.config = settings or MPCSettings()
         budget = self.config.budget_ms
         self.budget_ms = platform.dt * 1e3 if budget is None else float(budget)
-        # IPOPT is not stopped at the budget (options={"max_wall_time": ...} would): a late
-        # solution is discarded for this step (fallback) but is the best warm start for the
-        # next, while a solve cut short leaves an iterate that makes the next one late too.
-        self.ocp = OCP(self.config.ocp_spec(platform))
+        # A hard deadline: IPOPT stops at its wall-time limit, the budget less the step's own
+        # overhead; its iterate then falls back for this step but warm-starts the next.
+        deadline = max(self.budget_ms - _STEP_OVERHEAD_MS, 0.5 * self.budget_ms) * 1e-3
+        try:
+            self.ocp = OCP(self.config.ocp_spec(platform, deadline))
+        except RuntimeError as exc:  # CasADi/IPOPT reject an option (one line for the user)
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            raise _bad(f"the solver rejected its options: {lines[-1] if lines else exc}") from None
         self.preview_steps = self.config.horizon if self.config.preview else 0
         try:
             self.pid = PIDController(platform, PIDSettings(**self.config.pid))
@@ -239,17 +306,32 @@ class MPCController:
         self._seed_stayed = False
         self._soft = True
         self.last_result: OCPResult | None = None
+        self._last_rate: np.ndarray | None = None
+        self._last_cmd: np.ndarray | None = None
+        self._cmd_rate = np.zeros(3)
 
     # ------------------------------------------------------------------ interface
     def reset(self, state: WheelState) -> None:
         self.pid.reset(state)
         self._clear()
+        self._last_rate = np.asarray(state.steer_rate, float).copy()
+
+    def _measured_accel(self, state: WheelState) -> np.ndarray:
+        """The wheels' current steering acceleration, from the measured rates of this step and
+        the last (0 at the first step): the real state, whatever the smoother did."""
+        rate = np.asarray(state.steer_rate, float)
+        prev = self._last_rate
+        self._last_rate = rate.copy()
+        if prev is None or prev.shape != rate.shape:
+            return np.zeros_like(rate)
+        return (rate - prev) / self.platform.dt
 
     def step(
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
         t0 = time.perf_counter()
         n = self.config.horizon
+        acc = self._measured_accel(state)
         cmds = self._commands(command, preview, n)
         guess = self._warm_start(state, cmds)
         # After a fallback (or from an unknown initial state) the wheels may agree on no ICM:
@@ -258,7 +340,12 @@ class MPCController:
         # A real-time iteration off its plan (after a fallback, or cold) needs a few SQP steps
         # before the first node is coordinated again (each step squares the residual).
         res = self.ocp.solve(
-            state, cmds, guess, soft=self._soft, rti_steps=_RTI_RECOVERY if self._soft else None
+            state,
+            cmds,
+            guess,
+            soft=self._soft,
+            rti_steps=_RTI_RECOVERY if self._soft else None,
+            steer_accel=acc,
         )
         self.last_result = res
         if self._seeded:
@@ -268,12 +355,16 @@ class MPCController:
         if not res.success:
             reason = f"solver: {res.status}"
         else:
-            reason = self._check(res, state)
+            reason = self._check(res, state, acc)
         elapsed = (time.perf_counter() - t0) * 1e3
         if not reason and elapsed > self.budget_ms:
             reason = f"budget: {elapsed:.2f} ms > {self.budget_ms:.2f} ms"
         if reason:
-            if res.success or "Time" in res.status or (self.ocp.spec.rti and res.iterations > 0):
+            if (
+                res.success
+                or res.code is SolveStatus.TIME_LIMIT
+                or (self.ocp.spec.rti and res.iterations > 0)
+            ):
                 # Late (or stopped at the budget), or a rejected real-time iteration (which
                 # converges over the following steps): still the best start for the next try.
                 self._guess = self.ocp.shift(res.guess)
@@ -282,24 +373,35 @@ class MPCController:
             # The multipliers are kept: without them (the active-set guess) IPOPT needs ~10
             # more iterations, and the next step is late too (notes/mpc.md, third session).
             self._soft = True
-            sp = self._fallback(t, cmds[0], state)
+            sp = self._fallback(t, cmds[0], state, acc)
             ms = (time.perf_counter() - t0) * 1e3
-            info = {"reason": reason, "status": res.status, "iterations": res.iterations}
+            info: dict[str, Any] = {
+                "reason": reason,
+                "status": res.status,
+                "code": res.code.value,
+                "iterations": res.iterations,
+            }
             return Setpoint(sp.steer, sp.speed, sp.icm, Mode.FALLBACK, ms, info)
         self._guess = self.ocp.shift(res.guess)
         # A soft solve from uncoordinated wheels restores coordination over a few steps (the
         # steering acceleration limit): until its first node is coordinated, the next solve
         # must be soft too, else it is infeasible and falls back again.
         self._soft = self.ocp.first_node_violation(res) > _COORD_TOL
-        steer, speed = self._clip(res.steer[0], res.speed[0], state)
+        steer, speed = self._clip(res.steer[0], res.speed[0], state, acc)
         icm = res.icm[0].copy()
         self.pid.sync(icm)
         ms = (time.perf_counter() - t0) * 1e3
-        info = {"status": res.status, "iterations": res.iterations, "solve_ms": res.solve_ms}
+        info = {
+            "status": res.status,
+            "code": res.code.value,
+            "iterations": res.iterations,
+            "solve_ms": res.solve_ms,
+        }
         return Setpoint(steer, speed, icm, Mode.OPTIMISER, ms, info)
 
     def settings(self) -> dict[str, Any]:
         d = asdict(self.config)
+        d["weights"] = asdict(self.config.weights)
         d["budget_ms"] = self.budget_ms
         return d
 
@@ -313,11 +415,23 @@ class MPCController:
     # ------------------------------------------------------------------ helpers
     def _commands(self, command: np.ndarray, preview: np.ndarray | None, n: int) -> np.ndarray:
         c = np.asarray(command, dtype=float).reshape(3)
+        dt = self.platform.dt
+        if self._last_cmd is not None:
+            self._cmd_rate = (c - self._last_cmd) / dt
+        self._last_cmd = c.copy()
         if preview is not None and self.config.preview and len(preview) > 0:
             rows = np.asarray(preview, dtype=float).reshape(-1, 3)[:n].copy()
             rows[0] = c
             if len(rows) < n:
                 rows = np.vstack([rows, np.repeat(rows[-1:], n - len(rows), axis=0)])
+        elif self.config.predict == "extrapolate":
+            # The recent rate of change, decaying: sum_{i=1..k} q^i·dt with q = exp(−dt/tau).
+            q = math.exp(-dt / self.config.predict_tau)
+            k = np.arange(n, dtype=float)
+            gain = dt * q * (1.0 - q**k) / (1.0 - q)
+            rows = c[None] + gain[:, None] * self._cmd_rate[None]
+            ok = np.all(np.isfinite(rows), axis=1)
+            rows[~ok] = c
         else:
             rows = np.repeat(c[None], n, axis=0)
         scale = np.array([1.0, 1.0, self.platform.d_max])
@@ -352,7 +466,7 @@ class MPCController:
             return self.ocp.guess_hold(state, cmds)
         return g
 
-    def _check(self, res: OCPResult, state: WheelState) -> str:
+    def _check(self, res: OCPResult, state: WheelState, acc0: np.ndarray) -> str:
         """Empty when the first node is within the limits (to _CHECK_RTOL), else a reason."""
         lim = self.platform.limits
         dt = self.platform.dt
@@ -360,43 +474,70 @@ class MPCController:
         acc = (rate - state.steer_rate) / dt
         dacc = (res.speed[0] - state.speed) / dt
         tol = 1.0 + _CHECK_RTOL
-        checks = (
+        checks: tuple[tuple[np.ndarray, float, str], ...] = (
             (np.abs(rate), lim.steer_rate, "steer rate"),
             (np.abs(acc), lim.steer_accel, "steer accel"),
             (np.abs(res.speed[0]), lim.drive_speed, "drive speed"),
             (np.abs(dacc), lim.drive_accel, "drive accel"),
         )
+        if self.ocp.spec.jerk:
+            checks += (
+                (np.abs(acc - acc0) / dt, lim.steer_jerk, "steer jerk"),
+                (np.abs(dacc - state.speed_rate) / dt, lim.drive_jerk, "drive jerk"),
+            )
         for value, bound, what in checks:
             if not np.all(np.isfinite(value)) or float(np.max(value)) > bound * tol:
                 return f"limits: {what} {float(np.max(value)):.6g} > {bound:g}"
         return ""
 
-    def _clip(self, steer: np.ndarray, speed: np.ndarray, state: WheelState) -> tuple[Any, Any]:
+    def _clip(
+        self, steer: np.ndarray, speed: np.ndarray, state: WheelState, acc0: np.ndarray
+    ) -> tuple[Any, Any]:
         """Setpoints clipped exactly to the limits relative to the measured state.
 
         For an optimiser step this moves them by at most the solver's tolerance; for the
-        fallback it is what keeps the PID's setpoints feasible.
+        fallback it is what keeps the PID's setpoints feasible. Rates, accelerations and (with
+        ``jerk``) jerks are clipped as nested windows, each kept non-empty by moving it toward
+        the one inside (the acceleration's window wins over the jerk's, the motor limit with
+        the compensation term is applied inside the drive's acceleration window).
         """
         lim = self.platform.limits
         dt = self.platform.dt
         r0 = np.asarray(state.steer_rate, float)
+        a_lo = np.full_like(r0, -lim.steer_accel)
+        a_hi = np.full_like(r0, lim.steer_accel)
+        if self.ocp.spec.jerk:
+            a_lo = np.clip(acc0 - lim.steer_jerk * dt, a_lo, a_hi)
+            a_hi = np.clip(acc0 + lim.steer_jerk * dt, a_lo, a_hi)
+        lo = np.clip(r0 + a_lo * dt, -lim.steer_rate, lim.steer_rate)
+        hi = np.clip(r0 + a_hi * dt, -lim.steer_rate, lim.steer_rate)
+        lo = np.maximum(lo, r0 - lim.steer_accel * dt)
+        hi = np.minimum(hi, r0 + lim.steer_accel * dt)
         rate = (np.asarray(steer, float) - state.steer) / dt
-        lo = np.maximum(r0 - lim.steer_accel * dt, -lim.steer_rate)
-        hi = np.minimum(r0 + lim.steer_accel * dt, lim.steer_rate)
         rate = np.clip(rate, lo, np.maximum(lo, hi))
         new_steer = state.steer + rate * dt
         v0 = np.asarray(state.speed, float)
-        vlo = np.maximum(v0 - lim.drive_accel * dt, -lim.drive_speed)
-        vhi = np.minimum(v0 + lim.drive_accel * dt, lim.drive_speed)
-        new_speed = np.clip(np.asarray(speed, float), vlo, np.maximum(vlo, vhi))
-        # The drive motor's limit includes the compensation of the steering rate (SPEC §2).
+        b0 = np.asarray(state.speed_rate, float)
+        b_lo = np.full_like(v0, -lim.drive_accel)
+        b_hi = np.full_like(v0, lim.drive_accel)
+        if self.ocp.spec.jerk:
+            b_lo = np.clip(b0 - lim.drive_jerk * dt, b_lo, b_hi)
+            b_hi = np.clip(b0 + lim.drive_jerk * dt, b_lo, b_hi)
+        vlo = np.maximum(v0 + b_lo * dt, -lim.drive_speed)
+        vhi = np.minimum(v0 + b_hi * dt, lim.drive_speed)
+        # The drive motor's limit includes the compensation of the steering rate (SPEC §2),
+        # intersected with the acceleration window (which wins where they do not meet).
         comp = self.platform.radii * self.platform.comp_factors * rate
-        new_speed = np.clip(new_speed, -lim.drive_speed - comp, lim.drive_speed - comp)
+        mlo = np.clip(-lim.drive_speed - comp, vlo, np.maximum(vlo, vhi))
+        mhi = np.clip(lim.drive_speed - comp, vlo, np.maximum(vlo, vhi))
+        new_speed = np.clip(np.asarray(speed, float), mlo, np.maximum(mlo, mhi))
         return new_steer, new_speed
 
-    def _fallback(self, t: float, command: np.ndarray, state: WheelState) -> Setpoint:
+    def _fallback(
+        self, t: float, command: np.ndarray, state: WheelState, acc0: np.ndarray
+    ) -> Setpoint:
         sp = self.pid.step(t, command, state)
-        steer, speed = self._clip(sp.steer, sp.speed, state)
+        steer, speed = self._clip(sp.steer, sp.speed, state, acc0)
         if not (np.all(np.isfinite(steer)) and np.all(np.isfinite(speed))):
             steer, speed = state.steer.copy(), np.zeros_like(state.speed)
         icm = np.asarray(sp.icm, float)
