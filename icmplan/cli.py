@@ -74,6 +74,15 @@ def _add_mpc_solver(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_preview(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--preview",
+        action="store_true",
+        help="let the MPC see the command's future (a recorded or planned profile; "
+        "default: off, as on a robot)",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="icmplan",
@@ -97,6 +106,7 @@ def _parser() -> argparse.ArgumentParser:
         "--reference", type=Path, help="a plan (.npz from 'icmplan plan') for the MPC to follow"
     )
     _add_mpc_solver(sim)
+    _add_preview(sim)
     sim.set_defaults(func=_cmd_sim)
 
     cmp_ = sub.add_parser(
@@ -110,6 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_platform(cmp_)
     _add_mpc_solver(cmp_)
+    _add_preview(cmp_)
     cmp_.add_argument(
         "--smooth",
         action=argparse.BooleanOptionalAction,
@@ -258,7 +269,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         out,
         smooth=args.smooth,
         progress=progress,
-        settings={"mpc": {"solver": args.mpc_solver}},
+        settings={"mpc": {"solver": args.mpc_solver, "preview": args.preview}},
+        preview=args.preview,
     )
     print(result.table)
     print(f"written to {out}/")
@@ -302,7 +314,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         initial_steer = tuple(float(a) for a in plan.initial_steer)
     else:
         _, commands = scenario.sample(platform.dt)
-    kw = {"solver": args.mpc_solver} if args.controller == "mpc" else {}
+        if args.preview:
+            preview = commands
+    kw: dict[str, Any] = {}
+    if args.controller == "mpc":
+        kw = {"solver": args.mpc_solver, "preview": preview is not None}
     controller = make_controller(args.controller, platform, **kw)
     smoother = None
     if args.smooth:

@@ -209,6 +209,7 @@ def run_compare(
     figures: bool = True,
     dpi: float = 110.0,
     settings: Mapping[str, Mapping[str, Any]] | None = None,
+    preview: bool = False,
 ) -> CompareResult:
     """Run each controller on the same scenario and platform and write the comparison.
 
@@ -237,6 +238,9 @@ def run_compare(
     settings : mapping, optional
         Controller name -> keyword settings for :func:`make_controller` (e.g.
         ``{"mpc": {"solver": "rti"}}``).
+    preview : bool
+        Let the controllers that can (the MPC, with ``preview=True`` in its settings) see the
+        command's future; default off (a robot does not know it, SPEC §6).
 
     Returns
     -------
@@ -294,6 +298,7 @@ def run_compare(
                 initial_steer=scen.initial_steer,
                 smoother=smoother,
                 scenario=scen.name,
+                preview=True if preview else None,
                 progress=callback,
             )
             summary = summarize(run)

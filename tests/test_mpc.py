@@ -176,3 +176,42 @@ def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Pl
     assert run.slip[0] > 1e-4  # the first setpoints cannot agree yet (jerk-limited: 2.6e-4)
     # coordinated again within 0.7 s (0.5 s before the jerk rows; 0.56 s with them)
     assert np.max(run.slip[int(0.7 * len(t)) :]) < 1e-6
+
+
+def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) -> None:
+    s = MPCSettings(weights={"track": 2.0})
+    assert s.weights.track == 2.0 and s.weights.steer_accel == 3e-3  # over MPC_WEIGHTS
+    for bad in (
+        {"weights": {"track": -1.0}},
+        {"weights": {"track": float("nan")}},
+        {"weights": {"trak": 1.0}},
+        {"predict": "guess"},
+        {"jerk_margin": 0.0},
+        {"budget_ms": float("nan")},
+        {"preview": "yes"},
+    ):
+        with pytest.raises(InputError, match="controller 'mpc'"):
+            MPCSettings(**bad)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="rejected its options"):
+        MPCController(cob, MPCSettings(horizon=3, options={"no_such_ipopt_option": 1}))
+    assert not MPCSettings().preview  # SPEC §6: no look into the future by default
+    spec = MPCSettings().ocp_spec(cob, 0.0185)
+    assert spec.jerk and spec.options["max_wall_time"] == 0.0185  # the budget is a deadline
+    assert not MPCSettings(solver="rti").ocp_spec(cob).jerk
+
+
+def test_setpoints_respect_the_jerk_limits_from_the_measured_acceleration(cob: Platform) -> None:
+    """A sideways step from rest, unsmoothed: every setpoint within rate, acceleration and
+    jerk limits (finite differences, from rest), and exactly executed (Ruckig would have
+    nothing to change for the jerk)."""
+    t = np.arange(0.0, 0.8, cob.dt)
+    cmds = np.tile([0.0, 0.4, 0.0], (len(t), 1))
+    ctrl = MPCController(cob, MPCSettings(horizon=10, budget_ms=1e9))
+    run = simulate(cob, cmds, ctrl)
+    assert summarize(run)["violations"] == 0
+    z = np.zeros((1, cob.n_wheels))
+    jerk = np.diff(np.vstack([z, run.steer_accel]), axis=0) / cob.dt
+    djerk = np.diff(np.vstack([z, run.wheel_accel]), axis=0) / cob.dt
+    assert np.max(np.abs(jerk)) <= cob.limits.steer_jerk * (1 + 1e-6)
+    assert np.max(np.abs(djerk)) <= cob.limits.drive_jerk * (1 + 1e-6)
+    assert np.max(np.abs(run.steer[-1])) > 0.5  # and it does turn

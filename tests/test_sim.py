@@ -331,3 +331,38 @@ def test_progress_smoother_and_meta() -> None:
     assert meta["platform"] == COB.to_dict() and meta["limits"]["steer_rate"] == 10.0
     assert meta["smoother"]["name"] == "Halve" and meta["dt"] == DT
     assert isinstance(meta["icmplan"], str)
+
+
+def test_no_controller_sees_the_future_unless_asked() -> None:
+    """SPEC §6: without a preview the window holds the current command; ``preview=True``
+    hands over the commands themselves."""
+    cmd = np.array([[0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]])
+    rec = Recorder(preview_steps=2)
+    simulate(COB, cmd, rec)
+    for k, (_, _c, window) in enumerate(rec.calls):
+        np.testing.assert_allclose(window, np.tile(cmd[k], (2, 1)))
+    rec = Recorder(preview_steps=2)
+    simulate(COB, cmd, rec, preview=True)
+    np.testing.assert_allclose(rec.calls[0][2][:, 0], [0.1, 0.2])
+
+
+def test_the_run_records_the_controllers_setpoints_before_smoothing(tmp_path: Any) -> None:
+    from icmplan.runfile import load_run
+    from icmplan.smoothing import RuckigSmoother
+
+    cmd = hold([0.0, 0.6, 0.0], 30)  # a sideways step from rest: the smoother must reshape it
+    run = simulate(COB, cmd, make_controller("raw", COB), smoother=RuckigSmoother(COB))
+    assert run.ctrl_steer is not None and run.ctrl_speed is not None
+    raw = simulate(COB, cmd, make_controller("raw", COB))
+    np.testing.assert_array_equal(raw.ctrl_steer, raw.steer)  # no smoother: the same
+    assert np.max(np.abs(run.ctrl_steer - run.steer)) > 1e-3  # what the smoother changed
+    path = tmp_path / "run.npz"
+    run.save(path)
+    back = load_run(path)
+    np.testing.assert_array_equal(back.ctrl_steer, run.ctrl_steer)
+    np.testing.assert_array_equal(back.ctrl_speed, run.ctrl_speed)
+    # an older run file without the keys still loads
+    with np.load(path) as z:
+        old = {k: z[k] for k in z.files if not k.startswith("ctrl_")}
+    np.savez(tmp_path / "old.npz", **old)
+    assert load_run(tmp_path / "old.npz").ctrl_steer is None
