@@ -117,6 +117,9 @@ class Weights:
         (with a quadratic tracking cost alone the optimum overshoots, Fuller's phenomenon).
     lateral : float
         On ``(v·steer_rate / drive_accel)²`` per wheel and node: steering a moving wheel.
+    track_first : float
+        Factor on node 0's tracking weight (the setpoint sent now): above 1 the current
+        command is answered now rather than traded against the regularisers of the plan.
     """
 
     track: float = 1.0
@@ -124,6 +127,7 @@ class Weights:
     drive_accel: float = 1e-6
     steer_rate: float = 3e-2
     lateral: float = 1e-2
+    track_first: float = 1.0
 
 
 #: IPOPT options tuned for warm-started receding-horizon use (see notes/ocp.md).
@@ -740,12 +744,13 @@ class OCP:
 
             tstar = rho * u
             err = tstar - cmd[:, k]
-            cost += wts.track * ca.sumsqr(err) * nrm[k]
+            w_track = wts.track * (wts.track_first if k == 0 else 1.0)
+            cost += w_track * ca.sumsqr(err) * nrm[k]
             cost += wts.steer_accel * ca.sumsqr(alpha) + wts.drive_accel * ca.sumsqr(beta)
             cost += wts.lateral * ca.sumsqr(v_k * r_k) / lim.drive_accel**2
             cost += wts.steer_rate * ca.sumsqr(r_k) / lim.steer_rate**2
             # The same cost as a sum of squares (Gauss-Newton Hessian of the fast option).
-            resid.append(math.sqrt(wts.track) * ca.sqrt(nrm[k]) * err)
+            resid.append(math.sqrt(w_track) * ca.sqrt(nrm[k]) * err)
             resid.append(math.sqrt(wts.steer_accel) * alpha)
             resid.append(math.sqrt(wts.drive_accel) * beta)
             resid.append(math.sqrt(wts.lateral) / lim.drive_accel * v_k * r_k)

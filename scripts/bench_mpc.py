@@ -39,6 +39,13 @@ MPC_WEIGHTS = MPCSettings().ocp_spec(Platform.care_o_bot_3()).weights
 #: barrier parameter held at 1e-4, ``MPCSettings.barrier``); ``ipopt-exact`` drives it to zero.
 OPTIONS: dict[str, dict[str, Any]] = {
     "ipopt": {"solver": "ipopt", "options": ipopt_receding()},
+    # The MPC's default since the fifth session: jerk rows at 0.25 of the limits.
+    "ipopt+jerk": {
+        "solver": "ipopt",
+        "options": ipopt_receding(),
+        "jerk": True,
+        "jerk_scale": MPCSettings().jerk_margin,
+    },
     "ipopt+jit": {"solver": "ipopt", "options": ipopt_receding(), "jit": True},
     "ipopt-exact": {"solver": "ipopt"},
     "fatrop": {"solver": "fatrop"},
@@ -72,14 +79,16 @@ def run_icmplan(platform: Platform, cmds: np.ndarray, n: int, kw: dict[str, Any]
     ocp = OCP(OCPSpec(platform, horizon=n, weights=MPC_WEIGHTS, **kw))
     state = WheelState.at_rest(platform)
     guess = None
+    acc = np.zeros(platform.n_wheels)
     ms, its, fails = [], [], 0
     for k in range(len(cmds)):
-        res = ocp.solve(state, window(cmds, k, n), guess)
+        res = ocp.solve(state, window(cmds, k, n), guess, steer_accel=acc)
         ms.append(res.solve_ms)
         its.append(res.iterations)
         if not res.success:
             fails += 1
         state = WheelState(res.steer[0], res.steer_rate[0], res.speed[0], res.speed_rate[0])
+        acc = res.steer_accel[0]
         guess = ocp.shift(res.guess)
     return {"ms": np.array(ms), "its": np.array(its), "fails": fails, "build_s": ocp.build_s}
 
@@ -211,6 +220,38 @@ def stats(ms: np.ndarray) -> tuple[float, float, float, float]:
     )
 
 
+def closed_loop(solvers: list[str]) -> None:
+    """Step time of the MPC controller (default settings, 20 ms budget, no smoothing) in
+    closed loop on every bundled command scenario at both limit sets: p99 and max over the
+    steps (the deadline: every step within budget + 2 ms), and the fallback share."""
+    from icmplan.controllers import make_controller
+    from icmplan.runfile import summarize
+    from icmplan.sim import simulate
+
+    cob = Platform.care_o_bot_3()
+    plats = {"care-o-bot-3": cob, "steering/5": cob.with_limits(cob.limits.scaled_steering(5))}
+    files = sorted((ROOT / "problems").glob("*.toml")) + sorted((ROOT / "problems").glob("*.csv"))
+    scens = [s for s in map(load_scenario, files) if not s.is_pose_task]
+    print(f"\nclosed loop, budget {cob.dt * 1e3:g} ms: step time p99 / max (ms), fallback %")
+    worst: dict[str, float] = {}
+    for pname, p in plats.items():
+        for sc in scens:
+            _, cmd = sc.sample(p.dt)
+            cells = []
+            for solver in solvers:
+                ctl = make_controller("mpc", p, solver=solver)
+                run = simulate(p, cmd, ctl, initial_steer=sc.initial_steer)
+                s = summarize(run)
+                worst[solver] = max(worst.get(solver, 0.0), float(s["solve_ms_max"]))
+                cells.append(
+                    f"{solver} {s['solve_ms_p99']:6.1f} / {s['solve_ms_max']:6.1f}"
+                    f" {100 * s['fallback_fraction']:5.1f} %"
+                )
+            print(f"  {pname:13s} {sc.name:20s} " + "   ".join(cells), flush=True)
+    for solver, mx in worst.items():
+        print(f"max step time over every scenario and both limit sets, {solver}: {mx:.1f} ms")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40])
@@ -218,6 +259,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--options", default=",".join(OPTIONS), help="comma-separated labels")
     ap.add_argument("--no-dompc", action="store_true", help="skip the do-mpc reference")
     ap.add_argument("--quick", action="store_true", help="horizon 5, 20 steps, ipopt only")
+    ap.add_argument(
+        "--closed-loop",
+        default="",
+        help="also the MPC controller in closed loop on every bundled scenario at both limit "
+        "sets, for these solvers (e.g. ipopt,rti): p99 and max step time",
+    )
     args = ap.parse_args(argv)
     if args.quick:
         args.horizons, args.steps, args.options = [5], 20, "ipopt"
@@ -251,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{it} {r['fails']:5d} {ratio}",
                 flush=True,
             )
+    if args.closed_loop:
+        closed_loop([s for s in args.closed_loop.split(",") if s])
     return 0
 
 

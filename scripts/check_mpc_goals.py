@@ -38,6 +38,7 @@ from icmplan.sim import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 CHANGE_TOL = 1e-9
+RATIO_FLOOR = 1e-4
 JERK_RTOL = 1e-6
 
 
@@ -196,14 +197,15 @@ def main(argv: list[str] | None = None) -> int:
                     smooth=False,
                     preview=True,
                 )
-                r0 = m["tracking"] / g["tracking"]
-                r1 = mp["tracking"] / g["tracking"]
+                # ratios over a floor of 0.1 mm/s (greedy tracks a feasible command exactly)
+                r0 = (m["tracking"] + RATIO_FLOOR) / (g["tracking"] + RATIO_FLOOR)
+                r1 = (mp["tracking"] + RATIO_FLOOR) / (g["tracking"] + RATIO_FLOOR)
                 wins[0] += r0 <= 1.0
                 wins[1] += r1 <= 1.0
                 worst = [max(worst[0], r0), max(worst[1], r1)]
                 print(
                     f"{sc.name:20s} {g['tracking']:.4f}({g['violations']:3d}) "
-                    f"{m['tracking']:.4f}({m['violations'] + m['jerk_violations'] * 0:3d}) "
+                    f"{m['tracking']:.4f}({m['violations']:3d}) "
                     f"{r0:5.2f}  | {mp['tracking']:.4f}({mp['violations']:3d}) {r1:5.2f}"
                     f"  fb {100 * m['fallback']:.1f}/{100 * mp['fallback']:.1f} %"
                 )

@@ -62,8 +62,10 @@ _PARAMETRISATIONS = ("unit", "spherical")
 
 #: The MPC's cost weights: the OCP's, with the steering-acceleration weight 3e-3 (a nearly
 #: bang-bang optimum moves a lot per step and overran the budget at 5x slower steering;
-#: notes/mpc.md, fourth session).
-MPC_WEIGHTS = Weights(steer_accel=3e-3)
+#: notes/mpc.md, fourth session) and node 0's tracking weighted 30x (the command answered in
+#: the period it is given, not traded against the plan's regularisers: slalom without preview
+#: 0.0080 -> 0.0020 m/s RMS; notes/mpc.md, fifth session).
+MPC_WEIGHTS = Weights(steer_accel=3e-3, track_first=30.0)
 
 #: Relative tolerance on the limits when checking the optimiser's first node; beyond it the step
 #: is treated as a solver failure (the run file's violation threshold is 1e-6).
