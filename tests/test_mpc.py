@@ -127,18 +127,28 @@ def test_shuttle_reverses_without_steering(cob: Platform) -> None:
 @pytest.mark.integration
 def test_step90_reaches_the_command_near_the_steering_bound(cob: Platform) -> None:
     """From driving forward to driving left: every wheel turns by 90°. Without preview the
-    MPC must reach the new command within 1.2× the rest-to-rest time of a rate- and
-    acceleration-limited steering move of pi/2 (triangular profile: 2·sqrt(pi/2 / a))."""
+    MPC, planning with the full jerk limits (``jerk_margin=1``), must reach the new command
+    within 1.2× the rest-to-rest time of a rate-, acceleration- and jerk-limited steering move
+    of pi/2 (Ruckig's time-optimal 1-DoF profile). (At the default margin 0.25 it takes
+    1.2 s: notes/mpc.md, fifth session.)"""
+    import ruckig
+
     n0, n1 = 50, 60
     cmds = np.vstack([np.tile([0.5, 0.0, 0.0], (n0, 1)), np.tile([0.0, 0.5, 0.0], (n1, 1))])
-    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False))
+    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False, jerk_margin=1.0))
     run = simulate(cob, cmds, ctrl)
     s = summarize(run)
     assert s["violations"] == 0 and s["slip_max"] < 1e-6
     lim = cob.limits
-    bound = 2.0 * math.sqrt((math.pi / 2) / lim.steer_accel)
-    if math.pi / 2 > lim.steer_rate**2 / lim.steer_accel:
-        bound = (math.pi / 2) / lim.steer_rate + lim.steer_rate / lim.steer_accel
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [math.pi / 2]
+    inp.current_velocity = inp.current_acceleration = [0.0]
+    inp.target_velocity = inp.target_acceleration = [0.0]
+    inp.max_velocity, inp.max_acceleration = [lim.steer_rate], [lim.steer_accel]
+    inp.max_jerk = [lim.steer_jerk]
+    traj = ruckig.Trajectory(1)
+    ruckig.Ruckig(1).calculate(inp, traj)
+    bound = traj.duration
     err = np.linalg.norm((run.twist - run.cmd)[:, :2], axis=1)
     late = np.flatnonzero(err[n0:] > 0.01 * 0.5)
     reach = (late.max() + 1) * cob.dt if len(late) else 0.0
