@@ -85,9 +85,8 @@ def test_deadband_holds_the_wheels_at_noise(cob: Platform) -> None:
     rng = np.random.default_rng(3)
     for k in range(10):
         sp = ctrl.step(k * cob.dt, rng.normal(0.0, 0.003, 3), state)
-        # held to within the barrier's interior (2e-8 rad with the jerk rows at 0.25)
-        np.testing.assert_allclose(sp.steer, 0.0, atol=1e-7)
-        np.testing.assert_allclose(sp.speed, 0.0, atol=1e-7)
+        np.testing.assert_allclose(sp.steer, 0.0, atol=1e-9)
+        np.testing.assert_allclose(sp.speed, 0.0, atol=1e-9)
 
 
 def test_settings_validation_and_factory(cob: Platform) -> None:
@@ -135,7 +134,7 @@ def test_step90_reaches_the_command_near_the_steering_bound(cob: Platform) -> No
 
     n0, n1 = 50, 60
     cmds = np.vstack([np.tile([0.5, 0.0, 0.0], (n0, 1)), np.tile([0.0, 0.5, 0.0], (n1, 1))])
-    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False, jerk_margin=1.0))
+    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False, jerk=True, jerk_margin=1.0))
     run = simulate(cob, cmds, ctrl)
     s = summarize(run)
     assert s["violations"] == 0 and s["slip_max"] < 1e-6
@@ -183,9 +182,8 @@ def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Pl
     run = simulate(cob, cmds, ctrl, initial_steer=np.array([0.3, -0.2, 0.1, 0.0]))
     assert np.all(run.mode == int(Mode.OPTIMISER))
     assert summarize(run)["violations"] == 0
-    assert run.slip[0] > 1e-4  # the first setpoints cannot agree yet (jerk-limited: 2.6e-4)
-    # coordinated again within 0.7 s (0.5 s before the jerk rows; 0.56 s with them)
-    assert np.max(run.slip[int(0.7 * len(t)) :]) < 1e-6
+    assert run.slip[0] > 1e-3  # the first setpoints cannot agree yet
+    assert np.max(run.slip[len(t) // 2 :]) < 1e-6
 
 
 def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) -> None:
@@ -206,8 +204,9 @@ def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) ->
         MPCController(cob, MPCSettings(horizon=3, options={"no_such_ipopt_option": 1}))
     assert not MPCSettings().preview  # SPEC §6: no look into the future by default
     spec = MPCSettings().ocp_spec(cob, 0.0185)
-    assert spec.jerk and spec.options["max_wall_time"] == 0.0185  # the budget is a deadline
-    assert not MPCSettings(solver="rti").ocp_spec(cob).jerk
+    assert spec.options["max_wall_time"] == 0.0185  # the budget is a deadline
+    assert not spec.jerk and MPCSettings(jerk=True).ocp_spec(cob).jerk
+    assert not MPCSettings(solver="rti", jerk=True).ocp_spec(cob).jerk
 
 
 def test_setpoints_respect_the_jerk_limits_from_the_measured_acceleration(cob: Platform) -> None:
@@ -216,7 +215,7 @@ def test_setpoints_respect_the_jerk_limits_from_the_measured_acceleration(cob: P
     nothing to change for the jerk)."""
     t = np.arange(0.0, 0.8, cob.dt)
     cmds = np.tile([0.0, 0.4, 0.0], (len(t), 1))
-    ctrl = MPCController(cob, MPCSettings(horizon=10, budget_ms=1e9))
+    ctrl = MPCController(cob, MPCSettings(horizon=10, budget_ms=1e9, jerk=True))
     run = simulate(cob, cmds, ctrl)
     assert summarize(run)["violations"] == 0
     z = np.zeros((1, cob.n_wheels))

@@ -149,6 +149,10 @@ class MPCSettings:
         satisfy every limit the Ruckig smoother enforces. IPOPT only: with the accelerations
         as stage states (HPIPM's structure) an RTI step took 14 ms instead of 0.5 ms, so
         ``rti``, ``sqpmethod`` and ``fatrop`` plan without jerk rows (Ruckig then shapes them).
+        Off by default: with the rows, IPOPT's solves do not fit the 20 ms budget (slalom,
+        smoothed, load 2: fallback on 99.6 % of steps against 0 % without; the soft recovery
+        solves with jerk rows take hundreds of ms), and the smoother still reshapes the
+        setpoints wherever a command changes (notes/mpc.md, fifth session).
     jerk_margin : float
         Fraction of the jerk limits the OCP plans with (``OCPSpec.jerk_scale``; the limits
         themselves are checked and clipped). Ruckig interpolates the setpoints in continuous
@@ -182,7 +186,7 @@ class MPCSettings:
     predict: Prediction = "hold"
     predict_tau: float = 0.1
     weights: Weights = MPC_WEIGHTS
-    jerk: bool = True
+    jerk: bool = False
     jerk_margin: float = 0.25
     lateral_accel: float | None = None
     terminal: Terminal = "none"
