@@ -231,13 +231,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n## {pname}: 90-degree step without preview (settled = within 1 % of {v})")
             print(f"bound: rate+accel {b_acc:.3f} s, with jerk {b_jerk:.3f} s (Ruckig 1-DoF)")
             for label, settings, smooth in (
-                ("default (jerk, smoothed)", {}, True),
-                ("jerk, unsmoothed", {}, False),
-                ("no jerk rows, unsmoothed", {"jerk": False}, False),
+                ("default, smoothed", {}, True),
+                ("default, unsmoothed", {}, False),
+                ("jerk rows, unsmoothed", {"jerk": True}, False),
             ):
                 r = run_one(p, sc, "mpc", {**extra, **settings}, smooth=smooth, preview=False)
                 t = settle_time(r["_run"], cmd, k0, 0.01 * v)
-                bound = b_acc if settings.get("jerk") is False else b_jerk
+                jerk = bool({**extra, **settings}.get("jerk", False))
+                # smoothed runs are jerk-limited by Ruckig whatever the MPC plans
+                bound = b_jerk if (jerk or smooth) else b_acc
                 print(f"  {label:26s} settles in {t:.3f} s = {t / bound:.2f}x its bound")
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1, default=float))
