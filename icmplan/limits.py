@@ -41,8 +41,28 @@ def _window(x0: np.ndarray, step: float, bound: float) -> tuple[np.ndarray, np.n
     return lo, hi
 
 
+def _accel_window(
+    x0: np.ndarray, a0: Any, dt: float, accel: float, jerk: float, bound: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Values reachable in one period from ``x0``: acceleration within ``±accel`` and, where
+    ``a0`` (the current acceleration) is given, within ``a0 ± jerk·dt`` (the acceleration's
+    window wins where the two miss); then within ``±bound``."""
+    if a0 is None:
+        return _window(x0, accel * dt, bound)
+    a0 = np.asarray(a0, dtype=float)
+    a_lo = np.clip(a0 - jerk * dt, -accel, accel)
+    a_hi = np.clip(a0 + jerk * dt, -accel, accel)
+    return np.clip(x0 + a_lo * dt, -bound, bound), np.clip(x0 + a_hi * dt, -bound, bound)
+
+
 def clip_setpoints(
-    platform: Platform, state: WheelState, steer: Any, speed: Any, rtol: float = 0.0
+    platform: Platform,
+    state: WheelState,
+    steer: Any,
+    speed: Any,
+    rtol: float = 0.0,
+    *,
+    steer_accel: Any = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Setpoints nearest the candidate that satisfy every limit from the measured ``state``.
 
@@ -61,6 +81,11 @@ def clip_setpoints(
     rtol : float
         Every bound is widened by this relative amount (default 0: exact). A stream planned
         at a limit lands a few ulps either side of it; ``rtol = 1e-9`` lets it pass unchanged.
+    steer_accel : array_like, shape (W,), optional
+        The wheels' current steering accelerations, rad/s². When given, the jerk limits hold
+        too: the steering acceleration stays within ``steer_accel ± steer_jerk·dt`` and the
+        drive acceleration within ``state.speed_rate ± drive_jerk·dt`` (where that misses the
+        acceleration limit, the acceleration limit wins).
 
     Returns
     -------
@@ -79,8 +104,18 @@ def clip_setpoints(
     rate = np.where(np.isfinite(rate), rate, 0.0)
     v = np.where(np.isfinite(v), v, 0.0)
 
-    r_lo, r_hi = _window(r0, lim.steer_accel * dt * f, lim.steer_rate * f)
-    v_lo, v_hi = _window(v0, lim.drive_accel * dt * f, lim.drive_speed * f)
+    jerky = steer_accel is not None
+    r_lo, r_hi = _accel_window(
+        r0, steer_accel, dt, lim.steer_accel * f, lim.steer_jerk * f, lim.steer_rate * f
+    )
+    v_lo, v_hi = _accel_window(
+        v0,
+        state.speed_rate if jerky else None,
+        dt,
+        lim.drive_accel * f,
+        lim.drive_jerk * f,
+        lim.drive_speed * f,
+    )
     vmax = lim.drive_speed * f
     rr = platform.radii * platform.comp_factors  # m per steering rad, contact-point equivalent
     # The rates c for which some speed in [v_lo, v_hi] keeps |v + rr·c| ≤ vmax:

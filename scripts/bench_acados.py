@@ -199,8 +199,8 @@ def stage_model(spec: OCPSpec) -> StageModel:
     gk, fk = gf(znext, ca.vertcat(x, p))
     h = gk[nx:]
     hess = _gauss_newton(spec, opts["hess_lag"], x, u, p, fx)
-    lh, uh = _finite(one._lbg[nx:], one._ubg[nx:])
-    lbx, ubx = _finite(one._lbx, one._ubx)
+    lh, uh = _finite(one.layout.lbg[nx:], one.layout.ubg[nx:])
+    lbx, ubx = _finite(one.layout.lbx, one.layout.ubx)
     h_fun = ca.Function("h0", [x, u, p], [h, fx])
     return StageModel(
         x, u, p, fx, h, lh, uh, fk, hess, lbx[:nu], ubx[:nu], lbx[nu:], ubx[nu:], h_fun

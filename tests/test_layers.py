@@ -53,10 +53,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 #: Known violations in modules other helpers are rewriting (issue 14.2, 14.4): module ->
 #: reason. Their checks are expected to fail (xfail, not strict: they pass once fixed).
-KNOWN_VIOLATIONS: dict[str, str] = {
-    "icmplan.planner": "reads the OCP's private layout (o._lbx, o._i_rho, …): issue 14.2",
-    "icmplan.controllers.mpc": "reads ocp._i_rho: issue 14.2",
-}
+KNOWN_VIOLATIONS: dict[str, str] = {}
 
 #: Accesses ``obj._name`` that are legitimate (e.g. another instance of the module's own
 #: class): (module, source text of the attribute expression) -> reason.

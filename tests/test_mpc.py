@@ -126,18 +126,28 @@ def test_shuttle_reverses_without_steering(cob: Platform) -> None:
 @pytest.mark.integration
 def test_step90_reaches_the_command_near_the_steering_bound(cob: Platform) -> None:
     """From driving forward to driving left: every wheel turns by 90°. Without preview the
-    MPC must reach the new command within 1.2× the rest-to-rest time of a rate- and
-    acceleration-limited steering move of pi/2 (triangular profile: 2·sqrt(pi/2 / a))."""
+    MPC, planning with the full jerk limits (``jerk_margin=1``), must reach the new command
+    within 1.2× the rest-to-rest time of a rate-, acceleration- and jerk-limited steering move
+    of pi/2 (Ruckig's time-optimal 1-DoF profile). (At the default margin 0.25 it takes
+    1.2 s: notes/mpc.md, fifth session.)"""
+    import ruckig
+
     n0, n1 = 50, 60
     cmds = np.vstack([np.tile([0.5, 0.0, 0.0], (n0, 1)), np.tile([0.0, 0.5, 0.0], (n1, 1))])
-    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False))
+    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9, preview=False, jerk=True, jerk_margin=1.0))
     run = simulate(cob, cmds, ctrl)
     s = summarize(run)
     assert s["violations"] == 0 and s["slip_max"] < 1e-6
     lim = cob.limits
-    bound = 2.0 * math.sqrt((math.pi / 2) / lim.steer_accel)
-    if math.pi / 2 > lim.steer_rate**2 / lim.steer_accel:
-        bound = (math.pi / 2) / lim.steer_rate + lim.steer_rate / lim.steer_accel
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [math.pi / 2]
+    inp.current_velocity = inp.current_acceleration = [0.0]
+    inp.target_velocity = inp.target_acceleration = [0.0]
+    inp.max_velocity, inp.max_acceleration = [lim.steer_rate], [lim.steer_accel]
+    inp.max_jerk = [lim.steer_jerk]
+    traj = ruckig.Trajectory(1)
+    ruckig.Ruckig(1).calculate(inp, traj)
+    bound = traj.duration
     err = np.linalg.norm((run.twist - run.cmd)[:, :2], axis=1)
     late = np.flatnonzero(err[n0:] > 0.01 * 0.5)
     reach = (late.max() + 1) * cob.dt if len(late) else 0.0
@@ -174,3 +184,43 @@ def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Pl
     assert summarize(run)["violations"] == 0
     assert run.slip[0] > 1e-3  # the first setpoints cannot agree yet
     assert np.max(run.slip[len(t) // 2 :]) < 1e-6
+
+
+def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) -> None:
+    s = MPCSettings(weights={"track": 2.0})
+    assert s.weights.track == 2.0 and s.weights.steer_accel == 3e-3  # over MPC_WEIGHTS
+    for bad in (
+        {"weights": {"track": -1.0}},
+        {"weights": {"track": float("nan")}},
+        {"weights": {"trak": 1.0}},
+        {"predict": "guess"},
+        {"jerk_margin": 0.0},
+        {"budget_ms": float("nan")},
+        {"preview": "yes"},
+    ):
+        with pytest.raises(InputError, match="controller 'mpc'"):
+            MPCSettings(**bad)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="rejected its options"):
+        MPCController(cob, MPCSettings(horizon=3, options={"no_such_ipopt_option": 1}))
+    assert not MPCSettings().preview  # SPEC §6: no look into the future by default
+    spec = MPCSettings().ocp_spec(cob, 0.0185)
+    assert spec.options["max_wall_time"] == 0.0185  # the budget is a deadline
+    assert not spec.jerk and MPCSettings(jerk=True).ocp_spec(cob).jerk
+    assert not MPCSettings(solver="rti", jerk=True).ocp_spec(cob).jerk
+
+
+def test_setpoints_respect_the_jerk_limits_from_the_measured_acceleration(cob: Platform) -> None:
+    """A sideways step from rest, unsmoothed: every setpoint within rate, acceleration and
+    jerk limits (finite differences, from rest), and exactly executed (Ruckig would have
+    nothing to change for the jerk)."""
+    t = np.arange(0.0, 0.8, cob.dt)
+    cmds = np.tile([0.0, 0.4, 0.0], (len(t), 1))
+    ctrl = MPCController(cob, MPCSettings(horizon=10, budget_ms=1e9, jerk=True))
+    run = simulate(cob, cmds, ctrl)
+    assert summarize(run)["violations"] == 0
+    z = np.zeros((1, cob.n_wheels))
+    jerk = np.diff(np.vstack([z, run.steer_accel]), axis=0) / cob.dt
+    djerk = np.diff(np.vstack([z, run.wheel_accel]), axis=0) / cob.dt
+    assert np.max(np.abs(jerk)) <= cob.limits.steer_jerk * (1 + 1e-6)
+    assert np.max(np.abs(djerk)) <= cob.limits.drive_jerk * (1 + 1e-6)
+    assert np.max(np.abs(run.steer[-1])) > 0.5  # and it does turn
