@@ -75,6 +75,10 @@ class MPCSettings:
         (1.5 % with 1), p99 ≤ 9 ms; 1 is the pure real-time iteration (p99 3.9 ms).
     budget_ms : float or None
         Time budget of one step, ms; None = the control period. A step over it falls back.
+    budget_clock : "wall" | "cpu"
+        What the budget is measured in: wall time (a robot's deadline) or the CPU time of the
+        thread running the step (``time.thread_time``), which parallel runs on a loaded machine
+        do not inflate (``icmplan sweep`` uses it). ``solve_ms`` stays wall time either way.
     jit : bool
         Compile the NLP functions with the C compiler (needs gcc; see :class:`OCPSpec`).
     preview : bool
@@ -108,6 +112,7 @@ class MPCSettings:
     solver: str = "ipopt"
     rti_steps: int = 2
     budget_ms: float | None = None
+    budget_clock: str = "wall"
     jit: bool = False
     preview: bool = True
     w_track: float = 1.0
@@ -146,6 +151,10 @@ class MPCSettings:
         ):
             raise InputError(
                 f"controller 'mpc': budget_ms must be positive, got {self.budget_ms!r}"
+            )
+        if self.budget_clock not in ("wall", "cpu"):
+            raise InputError(
+                f"controller 'mpc': budget_clock must be 'wall' or 'cpu', got {self.budget_clock!r}"
             )
         if self.barrier is not None and not (
             isinstance(self.barrier, int | float)
@@ -249,6 +258,7 @@ class MPCController:
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
         t0 = time.perf_counter()
+        c0 = time.thread_time() if self.config.budget_clock == "cpu" else t0
         n = self.config.horizon
         cmds = self._commands(command, preview, n)
         guess = self._warm_start(state, cmds)
@@ -269,7 +279,10 @@ class MPCController:
             reason = f"solver: {res.status}"
         else:
             reason = self._check(res, state)
-        elapsed = (time.perf_counter() - t0) * 1e3
+        if self.config.budget_clock == "cpu":
+            elapsed = (time.thread_time() - c0) * 1e3
+        else:
+            elapsed = (time.perf_counter() - t0) * 1e3
         if not reason and elapsed > self.budget_ms:
             reason = f"budget: {elapsed:.2f} ms > {self.budget_ms:.2f} ms"
         if reason:
