@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -21,38 +20,34 @@ CONTROLLERS = ("mpc", "pid", "cartesian", "spherical", "raw", "cob", "greedy")
 
 
 class Progress:
-    """A one-line progress bar on stderr, drawn only after ``delay`` s and only on a terminal."""
+    """A progress bar on stderr (tqdm: done, rate, ETA), drawn only on a terminal and only
+    once the job has taken ``delay`` s. Call it with ``(k, n)``: k of n steps done."""
 
     def __init__(self, label: str, delay: float = 1.5, stream: Any = None) -> None:
-        self.label = label
-        self.delay = delay
+        from tqdm import tqdm
+
         self.stream = stream if stream is not None else sys.stderr
-        self.start = time.perf_counter()
-        self.drawn = False
-        self.last = -1.0
         self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.bar = tqdm(
+            desc=label,
+            total=None,
+            file=self.stream,
+            delay=delay,
+            disable=not self.enabled,
+            leave=True,
+            dynamic_ncols=True,
+            mininterval=0.1,
+        )
 
     def __call__(self, k: int, n: int) -> None:
         if not self.enabled:
             return
-        elapsed = time.perf_counter() - self.start
-        if elapsed < self.delay and not self.drawn:
-            return
-        if k < n - 1 and elapsed - self.last < 0.1:
-            return
-        self.last = elapsed
-        frac = (k + 1) / max(n, 1)
-        width = 30
-        bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
-        eta = elapsed / frac - elapsed if frac > 0 else 0.0
-        self.stream.write(f"\r{self.label} [{bar}] {100 * frac:5.1f}%  eta {eta:5.1f} s")
-        self.stream.flush()
-        self.drawn = True
+        if self.bar.total != n:
+            self.bar.total = n
+        self.bar.update(k - self.bar.n)
 
     def close(self) -> None:
-        if self.drawn:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.bar.close()
 
 
 def _add_platform(p: argparse.ArgumentParser) -> None:
@@ -132,6 +127,42 @@ def _parser() -> argparse.ArgumentParser:
         "--figures", type=Path, help="directory for the figures (path, steering, drive)"
     )
     plan.set_defaults(func=_cmd_plan)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="many simulations from one sweep file, on local processes or a Dask cluster",
+    )
+    sweep.add_argument("sweep", type=Path, help="sweep file (problems/sweeps/*.toml)")
+    sweep.add_argument("--out", type=Path, required=True, help="output directory")
+    sweep.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="worker processes (default: the CPU count; 0 = in this process, for debugging)",
+    )
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument(
+        "--dask",
+        choices=("local",),
+        default=None,
+        help="run on a Dask LocalCluster of --jobs workers (needs the 'dask' extra)",
+    )
+    where.add_argument(
+        "--scheduler", default=None, help="run on the Dask cluster at tcp://HOST:PORT"
+    )
+    sweep.add_argument(
+        "--force", action="store_true", help="redo every cell (default: reuse finished ones)"
+    )
+    sweep.add_argument(
+        "--cell-timeout", type=float, default=None, help="wall-time limit of one cell, s"
+    )
+    sweep.add_argument(
+        "--figures",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write the heatmaps and the tracking-vs-slip scatter (default: on)",
+    )
+    sweep.set_defaults(func=_cmd_sweep)
 
     bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
     bench.add_argument(
@@ -336,6 +367,73 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             f"{1e3 * abs(float(gap[2])):.2f} mrad"
         )
     return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from icmplan.sweep import load_sweep, run_sweep
+    from icmplan.sweep.tables import PARQUET_HINT
+
+    sweep = load_sweep(args.sweep)
+    if args.dask is not None or args.scheduler is not None:
+        executor = "dask"
+    else:
+        executor = "inline" if args.jobs == 0 else "process"
+    jobs = None if args.jobs == 0 else args.jobs
+    bar = _SweepBar(f"sweep {sweep.name}", len(sweep.cells))
+    try:
+        result = run_sweep(
+            sweep,
+            args.out,
+            executor=executor,  # type: ignore[arg-type]
+            jobs=jobs,
+            scheduler=args.scheduler or args.dask,
+            force=args.force,
+            cell_timeout=args.cell_timeout,
+            on_cell=bar,
+            figures=args.figures,
+        )
+    finally:
+        bar.close()
+    if (args.out / "results.md").is_file() and not result.interrupted:
+        print((args.out / "results.md").read_text(encoding="utf-8"))
+    if sweep.skipped:
+        print(f"skipped {len(sweep.skipped)} [poses] tasks: {', '.join(sweep.skipped)}")
+    if result.rows and "results.parquet" not in result.files:
+        print(f"icmplan: results.parquet not written: {PARQUET_HINT}", file=sys.stderr)
+    print(f"{result.message}; results in {args.out}/")
+    if result.interrupted:
+        print("icmplan: interrupted", file=sys.stderr)
+        return 130
+    if result.failed:
+        print(f"icmplan: {result.failed} of {result.total} cells failed", file=sys.stderr)
+        return 1
+    return 0
+
+
+class _SweepBar:
+    """tqdm bar of a sweep: cells done, failed, ETA; on a terminal, after 1.5 s."""
+
+    def __init__(self, label: str, total: int) -> None:
+        from tqdm import tqdm
+
+        self.failed = 0
+        self.bar = tqdm(
+            desc=label,
+            total=total,
+            unit="cell",
+            delay=1.5,
+            disable=not sys.stderr.isatty(),
+            dynamic_ncols=True,
+        )
+
+    def __call__(self, row: dict[str, Any], reused: bool) -> None:
+        if row.get("status") != "ok":
+            self.failed += 1
+            self.bar.set_postfix(failed=self.failed, refresh=False)
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
