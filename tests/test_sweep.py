@@ -41,9 +41,7 @@ def scenario_files(d: Path, duration: float = 1.0) -> Path:
         f'name = "noisy"\nduration = {duration}\n[commands]\ninterp = "hold"\n'
         "points = [[0, 0.1, 0, 0]]\n[commands.noise]\nstd = [0.01, 0.01, 0.02]\nseed = 3\n"
     )
-    (s / "park.toml").write_text(
-        'name = "park"\n[poses]\nstart = [0, 0, 0]\ngoal = [1, 0, 0]\n'
-    )
+    (s / "park.toml").write_text('name = "park"\n[poses]\nstart = [0, 0, 0]\ngoal = [1, 0, 0]\n')
     return s
 
 
@@ -241,9 +239,7 @@ def test_a_cell_that_kills_its_worker_is_recorded_failed(tmp_path: Path) -> None
     sweep = load_sweep(sweep_file(tmp_path, BASIC))
     res = run_sweep(sweep, tmp_path / "out", jobs=2, cell_function=crashing_cell, figures=False)
     failed = {r["cell_id"]: r for r in res.rows if r["status"] != "ok"}
-    expect = {
-        c.cell_id for c in sweep.cells if c.controller == "pid" and c.scenario.name == "line"
-    }
+    expect = {c.cell_id for c in sweep.cells if c.controller == "pid" and c.scenario.name == "line"}
     assert set(failed) == expect  # the innocent cells beside it were run again and finished
     assert all("worker died" in r["error"] for r in failed.values())
     assert len(res.rows) == 12
@@ -300,8 +296,11 @@ def test_ctrl_c_keeps_finished_cells_and_a_rerun_completes(tmp_path: Path) -> No
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
     cmd = [sys.executable, "-m", "icmplan.cli", "sweep", str(path), "--out", str(out)]
     proc = subprocess.Popen(
-        [*cmd, "--jobs", "1", "--no-figures"], env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
+        [*cmd, "--jobs", "1", "--no-figures"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -321,8 +320,9 @@ def test_ctrl_c_keeps_finished_cells_and_a_rerun_completes(tmp_path: Path) -> No
         load_run(out / row["run_file"])
     assert not list((out / "runs").glob(".*.tmp"))
     seen: list[bool] = []
-    res = run_sweep(load_sweep(path), out, jobs=2, figures=False,
-                    on_cell=lambda r, reused: seen.append(reused))
+    res = run_sweep(
+        load_sweep(path), out, jobs=2, figures=False, on_cell=lambda r, reused: seen.append(reused)
+    )
     assert res.success and res.reused == len(kept) and seen.count(False) == 12 - len(kept)
 
 

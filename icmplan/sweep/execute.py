@@ -247,7 +247,7 @@ def run_sweep(
             on_cell(row, False)
 
     interrupted = False
-    name = executor
+    name: str = executor
     try:
         if not todo:
             pass
@@ -260,7 +260,9 @@ def run_sweep(
             name = f"process pool ({n_jobs} workers)"
             _run_pool(todo, n_jobs, sweep.threads, cell_timeout, cell_function, settle)
         else:
-            name = _run_dask(todo, n_jobs, scheduler, sweep.threads, cell_timeout, cell_function, settle)
+            name = _run_dask(
+                todo, n_jobs, scheduler, sweep.threads, cell_timeout, cell_function, settle
+            )
     except KeyboardInterrupt:
         interrupted = True
     ordered = [rows[c.cell_id] for c in sweep.cells if c.cell_id in rows]
@@ -369,8 +371,14 @@ def _run_pool(
                     except BrokenProcessPool:
                         broken = True
                         if iso:
-                            settle(_failed(cell, "worker died (the process running the cell "
-                                           "exited)", started, attempts))
+                            settle(
+                                _failed(
+                                    cell,
+                                    "worker died (the process running the cell exited)",
+                                    started,
+                                    attempts,
+                                )
+                            )
                         else:
                             suspects.append(cell)
                         continue
@@ -385,9 +393,15 @@ def _run_pool(
                     if late:
                         for f in late:
                             cell, started, _ = inflight.pop(f)
-                            settle(_failed(cell, f"timeout: past {cell_timeout:g} s (stuck in "
-                                           "one control step; its worker was killed)", started,
-                                           attempts))
+                            settle(
+                                _failed(
+                                    cell,
+                                    f"timeout: past {cell_timeout:g} s (stuck in "
+                                    "one control step; its worker was killed)",
+                                    started,
+                                    attempts,
+                                )
+                            )
                         for cell, _, _ in inflight.values():
                             queue.appendleft(cell)  # innocent: run again, not as suspects
                         inflight.clear()
@@ -397,7 +411,7 @@ def _run_pool(
                     # Every call in flight fails with the pool; collect them as suspects.
                     if inflight:
                         wait(list(inflight))
-                    for fut, (cell, started, iso) in inflight.items():
+                    for cell, started, iso in inflight.values():
                         if iso:
                             settle(_failed(cell, "worker died", started, attempts))
                         else:
@@ -428,7 +442,9 @@ def _import_dask() -> Any:
         import dask
         import dask.distributed
     except ImportError as exc:
-        raise InputError(f"--dask/--scheduler need Dask distributed ({exc}); {_DASK_HINT}") from None
+        raise InputError(
+            f"--dask/--scheduler need Dask distributed ({exc}); {_DASK_HINT}"
+        ) from None
     return dask
 
 

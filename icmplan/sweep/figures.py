@@ -77,18 +77,30 @@ def heatmap_figure(rows: Sequence[dict[str, Any]], metric: str, title: str = "")
         for i in range(len(scen)):
             for j in range(len(ctl)):
                 v = a[i, j]
-                text = "×" if not np.isfinite(v) else f"{v:.0f}" if metric == "violations" else (
-                    f"{100 * v:.1f}%" if metric == "fallback_fraction" else f"{v:.0e}"
-                    if log and v < 1e-3 else f"{v:.3f}"
+                text = (
+                    "×"
+                    if not np.isfinite(v)
+                    else f"{v:.0f}"
+                    if metric == "violations"
+                    else (
+                        f"{100 * v:.1f}%"
+                        if metric == "fallback_fraction"
+                        else f"{v:.0e}"
+                        if log and v < 1e-3
+                        else f"{v:.3f}"
+                    )
                 )
-                ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color="w")
+                bright = np.isfinite(shown[i, j]) and (shown[i, j] - vmin) > 0.6 * (vmax - vmin)
+                ax.text(
+                    j, i, text, ha="center", va="center", fontsize=6.5, color="k" if bright else "w"
+                )
         ax.set_xticks(range(len(ctl)), ctl, rotation=45, ha="right", fontsize=8)
         ax.set_yticks(range(len(scen)), scen, fontsize=8)
         ax.set_title(g, fontsize=9)
     if image is not None:
         bar = fig.colorbar(image, ax=list(axes), shrink=0.9)
         unit_text = f" [{unit}]" if unit else ""
-        bar.set_label(f"log10 {name}{unit_text}" if log else f"{name}{unit_text}")
+        bar.set_label(f"log10 of the value{unit_text}" if log else f"value{unit_text}")
     fig.suptitle((f"{title}: " if title else "") + f"{name} per cell (× = failed or missing)")
     return fig
 
@@ -99,15 +111,14 @@ def scatter_figure(rows: Sequence[dict[str, Any]], title: str = "") -> Any:
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
-    from icmplan.plots import controller_color
-
     fig = Figure(figsize=(7.0, 5.0), layout="constrained")
     ax = fig.subplots()
     ctl = list(dict.fromkeys(str(r["controller"]) for r in rows))
     plats = list(dict.fromkeys(str(r["platform"]) for r in rows))
     markers = ("o", "s", "^", "D", "v", "P", "X", "*")
     floor = 1e-18
-    for j, c in enumerate(ctl):
+    colors = _distinct_colors(ctl)
+    for c in ctl:
         for k, p in enumerate(plats):
             sel = [r for r in rows if str(r["controller"]) == c and str(r["platform"]) == p]
             x = np.array([_value(r, "slip_rms") for r in sel])
@@ -118,7 +129,7 @@ def scatter_figure(rows: Sequence[dict[str, Any]], title: str = "") -> Any:
             ax.scatter(
                 np.maximum(x[ok], floor),
                 np.maximum(y[ok], 1e-6),
-                color=controller_color(c, j),
+                color=colors[c],
                 marker=markers[k % len(markers)],
                 s=28,
                 alpha=0.8,
@@ -129,10 +140,7 @@ def scatter_figure(rows: Sequence[dict[str, Any]], title: str = "") -> Any:
     ax.set_xlabel("RMS slip [m/s]")
     ax.set_ylabel("tracking RMS of ‖t* − t*_cmd‖ [m/s]")
     ax.grid(True, which="major", alpha=0.3)
-    handles = [
-        Line2D([], [], ls="", marker="o", color=controller_color(c, j), label=c)
-        for j, c in enumerate(ctl)
-    ]
+    handles = [Line2D([], [], ls="", marker="o", color=colors[c], label=c) for c in ctl]
     handles += [
         Line2D([], [], ls="", marker=markers[k % len(markers)], color="0.3", label=p)
         for k, p in enumerate(plats)
@@ -146,7 +154,24 @@ def scatter_figure(rows: Sequence[dict[str, Any]], title: str = "") -> Any:
     return fig
 
 
-def write_figures(rows: Sequence[dict[str, Any]], out_dir: Path, title: str = "") -> dict[str, Path]:
+def _distinct_colors(labels: Sequence[str]) -> dict[str, str]:
+    """icmplan.plots' colour of each controller; a label whose colour is taken already (two MPC
+    variants) gets the next unused one of a fixed cycle."""
+    from icmplan.plots import controller_color
+
+    spare = iter(("tab:cyan", "tab:olive", "tab:pink", "tab:gray", "gold", "navy", "teal"))
+    out: dict[str, str] = {}
+    for j, c in enumerate(labels):
+        color = controller_color(c, j)
+        while color in out.values():
+            color = next(spare, "k")
+        out[c] = color
+    return out
+
+
+def write_figures(
+    rows: Sequence[dict[str, Any]], out_dir: Path, title: str = ""
+) -> dict[str, Path]:
     """``heatmap_<metric>.png`` per metric of :data:`HEATMAP_METRICS` and
     ``tracking_vs_slip.png`` in ``out_dir`` (created)."""
     from icmplan.plots import save

@@ -30,7 +30,8 @@ Format (paths relative to the sweep file)::
 
 A controller table holds ``name``, an optional ``label`` (default: the name; labels must differ)
 and fields of the controller's settings dataclass; the string ``"null"`` stands for None (TOML
-has none). Scenario globs skip ``[poses]`` tasks (a file named explicitly must be a command scenario).
+has none). Scenario globs skip ``[poses]`` tasks (a file named explicitly must be a command
+scenario).
 """
 
 from __future__ import annotations
@@ -144,7 +145,9 @@ def sweep_from_dict(
     base = Path(base)
     for key in data:
         if key not in _TOP_KEYS:
-            raise InputError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(_TOP_KEYS))})")
+            raise InputError(
+                f"{where}: unknown key '{key}' (known: {', '.join(sorted(_TOP_KEYS))})"
+            )
     name = data.get("name", default_name)
     description = data.get("description", "")
     if not isinstance(name, str) or not isinstance(description, str):
@@ -163,7 +166,9 @@ def sweep_from_dict(
     if not isinstance(cases, list):
         raise InputError(f"{where}: 'case' must be an array of tables [[case]]")
     if not has_grid and not cases:
-        raise InputError(f"{where}: give the axes 'scenarios' and 'controllers', or [[case]] tables")
+        raise InputError(
+            f"{where}: give the axes 'scenarios' and 'controllers', or [[case]] tables"
+        )
     cells: list[Cell] = []
     if has_grid:
         for k in grid_keys:
@@ -174,7 +179,9 @@ def sweep_from_dict(
         controllers = ctx.controllers(data["controllers"], "controllers")
         smooths = _bools(data.get("smooth", [True]), f"{where}: smooth")
         seeds = _ints(data.get("seeds"), f"{where}: seeds")
-        for scen, plat, ctl, smooth in itertools.product(scenarios, platforms, controllers, smooths):
+        for scen, plat, ctl, smooth in itertools.product(
+            scenarios, platforms, controllers, smooths
+        ):
             for seed in seeds if _noisy(scen[0]) and seeds else [None]:
                 cells.append(ctx.cell(scen, plat, ctl, smooth, seed, threads))
     for i, case in enumerate(cases):
@@ -187,24 +194,32 @@ def sweep_from_dict(
         for key in ("scenario", "controller"):
             if key not in case:
                 raise InputError(f"{where}: {w}: missing key '{key}'")
-        (scen,) = ctx.scenarios([case["scenario"]], f"{w}.scenario", single=True)
+        (case_scen,) = ctx.scenarios([case["scenario"]], f"{w}.scenario", single=True)
         plats = ctx.platforms([case.get("platform", "care-o-bot-3")], f"{w}.platform")
         if len(plats) != 1:
             raise InputError(f"{where}: {w}.platform must name one platform")
-        (ctl,) = ctx.controllers([case["controller"]], f"{w}.controller")
-        smooth = _bools(case.get("smooth", True), f"{where}: {w}.smooth")
-        seed = _ints(case.get("seed"), f"{where}: {w}.seed")
-        if len(smooth) != 1 or len(seed) > 1:
+        (case_ctl,) = ctx.controllers([case["controller"]], f"{w}.controller")
+        case_smooth = _bools(case.get("smooth", True), f"{where}: {w}.smooth")
+        case_seed = _ints(case.get("seed"), f"{where}: {w}.seed")
+        if len(case_smooth) != 1 or len(case_seed) > 1:
             raise InputError(f"{where}: {w}: smooth and seed take one value each")
-        cells.append(ctx.cell(scen, plats[0], ctl, smooth[0], seed[0] if seed else None, threads))
-    seen: dict[str, int] = {}
-    for k, c in enumerate(cells):
+        cells.append(
+            ctx.cell(
+                case_scen,
+                plats[0],
+                case_ctl,
+                case_smooth[0],
+                case_seed[0] if case_seed else None,
+                threads,
+            )
+        )
+    seen: set[str] = set()
+    for c in cells:
         if c.cell_id in seen:
             raise InputError(
-                f"{where}: two cells have the same labels ({c.cell_id}); give them distinct "
-                "labels"
+                f"{where}: two cells have the same labels ({c.cell_id}); give them distinct labels"
             )
-        seen[c.cell_id] = k
+        seen.add(c.cell_id)
     return Sweep(
         name=name,
         cells=tuple(cells),
@@ -291,8 +306,7 @@ class _Context:
                         self.skipped.append(str(f))
                         continue
                     raise InputError(
-                        f"{self.where}: {shown}: '{item}' is a [poses] task, not a command "
-                        "scenario"
+                        f"{self.where}: {shown}: '{item}' is a [poses] task, not a command scenario"
                     )
                 if scen.name in names:
                     if Path(names[scen.name]).resolve() == f.resolve():
@@ -417,7 +431,9 @@ class _Context:
         try:
             cls = getattr(importlib.import_module(module), cls_name)
         except ImportError as exc:
-            raise InputError(f"{self.where}: {shown}: controller '{name}' unavailable ({exc})")
+            raise InputError(
+                f"{self.where}: {shown}: controller '{name}' unavailable ({exc})"
+            ) from None
         known = [f.name for f in dataclasses.fields(cls)]
         for k in settings:
             if k not in known:

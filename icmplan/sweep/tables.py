@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 import tempfile
 from collections.abc import Callable, Sequence
@@ -55,6 +54,10 @@ def _atomic(path: Path, write: Callable[[IO[bytes]], None]) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _put(f: IO[bytes], data: bytes) -> None:
+    f.write(data)
 
 
 def _csv_text(rows: Sequence[dict[str, Any]], cols: list[str]) -> str:
@@ -140,19 +143,17 @@ def markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
     return "\n".join(lines)
 
 
-def write_tables(
-    rows: Sequence[dict[str, Any]], out_dir: Path, title: str = ""
-) -> dict[str, Path]:
+def write_tables(rows: Sequence[dict[str, Any]], out_dir: Path, title: str = "") -> dict[str, Path]:
     """Write ``results.csv``, ``results.parquet`` (if pyarrow is installed) and ``results.md``."""
     cols = columns(rows)
     files: dict[str, Path] = {}
-    text = _csv_text(rows, cols)
-    files["results.csv"] = _atomic(out_dir / "results.csv", lambda f: f.write(text.encode()))
+    text = _csv_text(rows, cols).encode("utf-8")
+    files["results.csv"] = _atomic(out_dir / "results.csv", lambda f: _put(f, text))
     pq = write_parquet(rows, cols, out_dir / "results.parquet")
     if pq is not None:
         files["results.parquet"] = pq
-    md = markdown(rows, title)
-    files["results.md"] = _atomic(out_dir / "results.md", lambda f: f.write(md.encode()))
+    md = markdown(rows, title).encode("utf-8")
+    files["results.md"] = _atomic(out_dir / "results.md", lambda f: _put(f, md))
     return files
 
 
@@ -160,10 +161,3 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
     """The rows of a ``results.csv`` (values as text)."""
     with open(path, newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))
-
-
-def is_number(text: str) -> bool:
-    try:
-        return math.isfinite(float(text))
-    except ValueError:
-        return False
