@@ -1,11 +1,15 @@
-"""The README's comparison table: every controller on every bundled command scenario.
+"""The README's comparison table: a thin wrapper over ``icmplan sweep problems/sweeps/readme.toml``.
 
-Runs each controller through the same saturating wheel modules (no smoothing, so each
-controller's own setpoints are judged) at Care-O-bot 3's limits and at a platform whose steering
-limits are 5x tighter, and prints a Markdown table of tracking error, limit violations, slip and
-fallback fraction, plus the two issue checks (90-degree step time, shuttle steering travel).
+Runs every controller of the sweep file (``mpc``, ``mpc-rti``, ``mpc-inf``, ``pid``, ``greedy``,
+``cob``) on every bundled command scenario at Care-O-bot 3's limits and at 5x tighter steering,
+each controller's own setpoints (no smoothing) through the saturating wheel modules, on local
+processes, and prints the Markdown tables of tracking error, limit violations, slip and fallback
+share, plus the 90-degree step check (time to reach the step against the limits' bound).
 
     python scripts/results_table.py [--controllers mpc,pid,greedy,cob] [--quick] [--json F]
+                                    [--jobs N] [--out DIR] [--mpc-budget-ms MS]
+
+Equivalent, without the step check: ``icmplan sweep problems/sweeps/readme.toml --out DIR``.
 """
 
 from __future__ import annotations
@@ -14,47 +18,62 @@ import argparse
 import json
 import math
 import sys
-import time
+import tempfile
+import tomllib
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from icmplan import Platform
 from icmplan.controllers import make_controller
-from icmplan.controllers.base import Controller
-from icmplan.runfile import summarize
-from icmplan.scenario import load_scenario
+from icmplan.errors import InputError
 from icmplan.sim import simulate
+from icmplan.sweep import Sweep, run_sweep, sweep_from_dict
+from icmplan.sweep.tables import markdown
 
 ROOT = Path(__file__).resolve().parent.parent
+SWEEP = ROOT / "problems" / "sweeps" / "readme.toml"
 
 
-def platforms() -> dict[str, Platform]:
-    cob = Platform.care_o_bot_3()
-    slow = cob.with_limits(cob.limits.scaled_steering(5.0))
-    return {"care-o-bot-3": cob, "steering/5": slow}
+def _label(entry: Any) -> str:
+    return entry if isinstance(entry, str) else str(entry.get("label", entry.get("name")))
 
 
-#: Column label -> (controller, settings). ``mpc`` is the default (IPOPT with its barrier
-#: parameter held at 1e-4, 20 ms budget); ``mpc-inf`` is the reference: IPOPT to the exact
-#: optimum (barrier driven to zero) with no time budget.
-VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
-    "mpc-rti": ("mpc", {"solver": "rti"}),
-    "mpc-inf": ("mpc", {"budget_ms": 1e9, "barrier": None}),
-}
+def build_sweep(labels: list[str] | None, quick: bool, budget_ms: float | None) -> Sweep:
+    """readme.toml with its controllers cut to ``labels`` (in that order), and for ``quick``
+    its first two scenarios at Care-O-bot 3's limits only."""
+    data = tomllib.loads(SWEEP.read_text(encoding="utf-8"))
+    by_label = {_label(c): c for c in data["controllers"]}
+    if labels is not None:
+        unknown = [c for c in labels if c not in by_label]
+        if unknown:
+            raise InputError(
+                f"--controllers: unknown '{unknown[0]}' (known: {', '.join(by_label)})"
+            )
+        data["controllers"] = [by_label[c] for c in labels]
+    if budget_ms is not None:
+        entries = []
+        for c in data["controllers"]:
+            entry = {"name": c} if isinstance(c, str) else dict(c)
+            if entry["name"] == "mpc":
+                entry.setdefault("budget_ms", budget_ms)
+            entries.append(entry)
+        data["controllers"] = entries
+    sweep = sweep_from_dict(data, base=SWEEP.parent, where=str(SWEEP), default_name="readme")
+    if quick:
+        names = list(dict.fromkeys(c.scenario.name for c in sweep.cells))[:2]
+        cells = tuple(
+            c
+            for c in sweep.cells
+            if c.scenario.name in names and c.platform.name == "care-o-bot-3"
+        )
+        sweep = replace(sweep, cells=cells)
+    return sweep
 
 
-def _make(label: str, p: Platform, budget_ms: float | None = None) -> Controller:
-    name, settings = VARIANTS.get(label, (label, {}))
-    settings = dict(settings)
-    if name == "mpc" and budget_ms is not None and "budget_ms" not in settings:
-        settings["budget_ms"] = budget_ms
-    return make_controller(name, p, **settings)
-
-
-def step90_time(
-    p: Platform, controller: str, budget_ms: float | None = None
-) -> tuple[float, float]:
+def step90_time(p: Platform, name: str, settings: dict[str, Any]) -> tuple[float, float]:
     """Time to reach a 90-degree translation step within 1 %, and the limits' lower bound.
 
     Bound: the translation direction, and with it every wheel's steering angle, must turn by
@@ -70,7 +89,7 @@ def step90_time(
     cmd = np.zeros((n, 3))
     cmd[:k0, 0] = v
     cmd[k0:, 1] = v
-    run = simulate(p, cmd, _make(controller, p, budget_ms))
+    run = simulate(p, cmd, make_controller(name, p, **settings))
     err = np.linalg.norm(run.twist[:, :2] - cmd[:, :2], axis=1)
     reached = np.nonzero(err[k0:] > 0.01 * v)[0]
     t_reach = (reached[-1] + 1) * p.dt if len(reached) else 0.0
@@ -87,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--controllers",
-        default="mpc,mpc-rti,mpc-inf,pid,greedy,cob",
-        help="columns: controller names, or mpc-rti (solver rti) and mpc-inf (no budget)",
+        default=None,
+        help="columns: labels of problems/sweeps/readme.toml (default: all of them)",
     )
     ap.add_argument("--quick", action="store_true", help="two scenarios, Care-O-bot 3 only")
     ap.add_argument("--json", type=Path, help="write all summaries to this file")
@@ -98,73 +117,43 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="MPC time budget per step, ms (default: the control period; 1e9 = unlimited)",
     )
+    ap.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
+    ap.add_argument("--out", type=Path, default=None, help="keep the sweep's results here")
     args = ap.parse_args(argv)
-    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    files = sorted((ROOT / "problems").glob("*.toml")) + sorted((ROOT / "problems").glob("*.csv"))
-    scenarios = [s for s in map(load_scenario, files) if not s.is_pose_task]
-    plats = platforms()
-    if args.quick:
-        scenarios = scenarios[:2]
-        plats = {"care-o-bot-3": plats["care-o-bot-3"]}
-    results: dict[str, dict[str, dict[str, dict[str, float]]]] = {}
-    for pname, p in plats.items():
-        results[pname] = {}
-        for scen in scenarios:
-            _, cmd = scen.sample(p.dt)
-            row = {}
-            for c in names:
-                t0 = time.perf_counter()
-                ctl = _make(c, p, args.mpc_budget_ms)
-                run = simulate(p, cmd, ctl, initial_steer=scen.initial_steer)
-                s = summarize(run)
-                row[c] = {
-                    k: float(s[k])
-                    for k in (
-                        "tracking_rms",
-                        "violations",
-                        "slip_rms",
-                        "slip_max",
-                        "fallback_fraction",
-                        "steer_travel",
-                        "solve_ms_p50",
-                        "solve_ms_p99",
-                    )
-                }
-                print(
-                    f"{pname:13s} {scen.name:20s} {c:7s} {time.perf_counter() - t0:6.1f} s",
-                    file=sys.stderr,
-                )
-            results[pname][scen.name] = row
+    labels = None
+    if args.controllers is not None:
+        labels = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    try:
+        sweep = build_sweep(labels, args.quick, args.mpc_budget_ms)
+    except InputError as exc:
+        print(f"results_table: error: {exc}", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="results_table.") as tmp:
+        out = args.out if args.out is not None else Path(tmp)
+        result = run_sweep(sweep, out, jobs=args.jobs, figures=args.out is not None)
+    print(result.message, file=sys.stderr)
+    print(markdown(result.rows))
 
-    for pname, table in results.items():
+    print("90-degree step (0.4 m/s along x, then along y):")
+    seen: set[tuple[str, str]] = set()
+    for cell in sweep.cells:
+        key = (cell.platform.name, cell.controller)
+        if key in seen:
+            continue
+        seen.add(key)
+        t_reach, bound = step90_time(cell.platform, cell.controller_name, cell.settings)
         print(
-            f"\n**{pname}** (tracking RMS of ‖t* − t*_cmd‖ in m/s / limit violations / RMS slip m/s"
-            + (" / MPC fallback" if "mpc" in names else "")
-            + ")\n"
+            f"  {key[0]:13s} {key[1]:7s} reached in {t_reach:.2f} s; turn bound {bound:.2f} s "
+            f"(ratio {t_reach / bound:.2f})"
         )
-        print("| scenario | " + " | ".join(names) + " |")
-        print("|---|" + "---|" * len(names))
-        for scen_name, row in table.items():
-            cells = []
-            for c in names:
-                m = row[c]
-                cell = f"{m['tracking_rms']:.3f} / {int(m['violations'])} / {m['slip_rms']:.0e}"
-                if c.startswith("mpc"):
-                    cell += f" / {100 * m['fallback_fraction']:.1f} %"
-                cells.append(cell)
-            print(f"| {scen_name} | " + " | ".join(cells) + " |")
-
-    print("\n90-degree step (0.4 m/s along x, then along y):")
-    for pname, p in plats.items():
-        for c in names:
-            t_reach, bound = step90_time(p, c, args.mpc_budget_ms)
-            print(
-                f"  {pname:13s} {c:7s} reached in {t_reach:.2f} s; turn bound {bound:.2f} s "
-                f"(ratio {t_reach / bound:.2f})"
-            )
     if args.json is not None:
-        args.json.write_text(json.dumps(results, indent=1))
-    return 0
+        doc: dict[str, dict[str, dict[str, Any]]] = {}
+        for row in result.rows:
+            doc.setdefault(row["platform"], {}).setdefault(row["scenario"], {})[
+                row["controller"]
+            ] = row
+        args.json.write_text(json.dumps(doc, indent=1, default=str))
+    return 0 if result.success else 1
 
 
 if __name__ == "__main__":
