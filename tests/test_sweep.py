@@ -254,7 +254,7 @@ def test_a_cell_stuck_past_the_timeout_has_its_worker_killed(tmp_path: Path) -> 
         sweep,
         tmp_path / "out",
         jobs=2,
-        cell_timeout=0.5,  # the hard limit is 1.5 x 0.5 + 5 s
+        cell_timeout=4.0,  # generous for a loaded machine; the hard limit is 1.5 x 4 + 5 s
         cell_function=hanging_cell,
         figures=False,
     )
@@ -271,11 +271,11 @@ def test_cli_exit_status_counts_failed_cells(
     body = BASIC + '\n[[case]]\nscenario = "scen/line.toml"\ncontroller = "greedy"\n'
     path = sweep_file(tmp_path, body)
     (tmp_path / "scen" / "line.toml").write_text(
-        'name = "line"\nduration = 600.0\n[commands]\npoints = [[0, 0, 0, 0], [1, 0.3, 0, 0]]\n'
+        'name = "line"\nduration = 3600.0\n[commands]\npoints = [[0, 0, 0, 0], [1, 0.3, 0, 0]]\n'
     )
-    # 600 s at 50 Hz of every cell on "line" runs past a 0.3 s limit; "turn" is done in time.
+    # An hour at 50 Hz of every cell on "line" runs past a 3 s limit; "turn" is done in time.
     rc = main(
-        ["sweep", str(path), "--out", str(tmp_path / "o"), "--jobs", "2", "--cell-timeout", "0.3"]
+        ["sweep", str(path), "--out", str(tmp_path / "o"), "--jobs", "2", "--cell-timeout", "3"]
     )
     captured = capsys.readouterr()
     n_line = sum(1 for c in load_sweep(path).cells if c.scenario.name == "line")
@@ -434,13 +434,17 @@ def test_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path: Pat
         )
     client = Client(cluster)
     try:
-        pids = list(client.run(os.getpid).values())
-        killed: list[int] = []
+        pids = client.run(os.getpid)  # worker address -> pid
+        killed: list[str] = []  # keys the killed worker was processing
 
         def kill_one(row: dict[str, Any], reused: bool) -> None:
-            if not killed:
-                killed.append(pids[0])
-                os.kill(pids[0], signal.SIGKILL)
+            if killed:
+                return
+            busy = {w: keys for w, keys in client.processing().items() if keys}
+            if busy:
+                worker, keys = next(iter(busy.items()))
+                killed.extend(str(k) for k in keys)
+                os.kill(pids[worker], signal.SIGKILL)
 
         res = run_sweep(
             sweep,
@@ -453,7 +457,11 @@ def test_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path: Pat
     finally:
         client.close()
         cluster.close()
-    assert killed
+    assert killed  # the worker died while it ran a cell
+    hit = {c.cell_id for c in sweep.cells if f"icmplan-cell-{c.cell_id}-{c.param_hash}" in killed}
+    assert hit
+    # allowed-failures = 1: the cells of the killed worker were run again, once, elsewhere.
+    assert all(r["status"] == "ok" for r in res.rows if r["cell_id"] in hit)
     ids = [r["cell_id"] for r in res.rows]
     assert sorted(ids) == sorted(c.cell_id for c in sweep.cells)  # each cell exactly once
     for r in res.rows:
