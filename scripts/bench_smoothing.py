@@ -117,6 +117,8 @@ def synthetic_streams(platform: Platform) -> dict[str, tuple[np.ndarray, np.ndar
 def scenario_commands(platform: Platform) -> list[tuple[str, np.ndarray, Any]]:
     out = []
     for path in sorted((ROOT / "problems").glob("*")):
+        if not path.is_file():  # problems/sweeps/
+            continue
         sc = load_scenario(path)
         if sc.is_pose_task:
             continue

@@ -2,8 +2,9 @@
 cluster on paper.
 
 1. The README sweep (problems/sweeps/readme.toml; ``--scenarios K`` keeps its first K
-   scenarios, all controllers and both limit sets) in this process, serially, and on 2 local
-   processes, in the same run: the ratio of wall times (goal ≤ 0.55).
+   scenarios, default 3, with all controllers and both limit sets) in this process, serially,
+   and on 2 local processes, in turns over ``--chunks`` slices of the cells so that a changing
+   load weighs on both alike: the ratio of wall times (goal ≤ 0.55).
 2. The same cells on a Dask LocalCluster of 4 workers: which cells' results (every column but
    the timing ones) differ from the process pool's.
 3. Per-cell cost of each executor: tiny cells (one control step of ``cartesian``), N and 3N
@@ -13,7 +14,7 @@ cluster on paper.
 4. A cluster on paper: cells/s per worker (from 1.) and the per-task overhead (from 3.), and
    the time of a 10,000-cell sweep on 8 and 64 workers.
 
-    python scripts/bench_sweep.py [--scenarios K] [--quick]
+    python scripts/bench_sweep.py [--scenarios K] [--chunks C] [--quick]
 
 The machine is shared: every number depends on its load (printed with them).
 """
@@ -52,6 +53,12 @@ def _stable(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {r["cell_id"]: {k: v for k, v in r.items() if k not in drop} for r in rows}
 
 
+def _budgeted(cell: Any) -> bool:
+    """An MPC cell with a finite time budget: its fallbacks, so its results, depend on time."""
+    budget = cell.settings.get("budget_ms")
+    return cell.controller_name == "mpc" and (budget is None or budget < 1e8)
+
+
 def _tiny(n: int, tmp: Path) -> Sweep:
     scen = tmp / "tiny.toml"
     scen.write_text('name = "tiny"\nduration = 0.02\n[commands]\npoints = [[0, 0.1, 0, 0]]\n')
@@ -79,9 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--scenarios",
         type=int,
-        default=None,
-        help="keep the first K scenarios of the readme sweep (default: all 10)",
+        default=3,
+        help="keep the first K scenarios of the readme sweep (default: 3; 10 = all)",
     )
+    ap.add_argument("--chunks", type=int, default=4, help="serial/pool turns in part 1")
     ap.add_argument("--quick", action="store_true", help="the quick sweep, and fewer tiny cells")
     ap.add_argument("--dask-workers", type=int, default=4)
     args = ap.parse_args(argv)
@@ -98,26 +106,48 @@ def main(argv: list[str] | None = None) -> int:
     else:
         sweep = _subset(load_sweep(ROOT / "problems" / "sweeps" / "readme.toml"), args.scenarios)
     n = len(sweep.cells)
-    what = "quick sweep" if args.quick else f"readme sweep, {args.scenarios or 10} scenarios"
-    print(f"# 1. {what}: {n} cells; {_load()}")
+    what = "quick sweep" if args.quick else f"readme sweep, first {args.scenarios} scenarios"
+    print(f"# 1. {what}: {n} cells in {args.chunks} chunks, serial and on 2 processes in turn")
+    print(f"   ({_load()})")
     with tempfile.TemporaryDirectory(prefix="bench_sweep.") as tmp_s:
         tmp = Path(tmp_s)
-        t_serial, rows_serial = _timed(sweep, tmp / "serial", executor="inline")
-        load_serial = _load()
-        t_pool, rows_pool = _timed(sweep, tmp / "pool", executor="process", jobs=2)
-        load_pool = _load()
+        t_serial = t_pool = 0.0
+        rows_serial: list[dict[str, Any]] = []
+        rows_pool: list[dict[str, Any]] = []
+        for i in range(args.chunks):
+            # Every chunk takes every chunks-th cell (a like mix); the order alternates so that a
+            # load that rises or falls during the run weighs on both alike.
+            part = replace(sweep, cells=sweep.cells[i :: args.chunks])
+            order = ("serial", "pool") if i % 2 == 0 else ("pool", "serial")
+            for kind in order:
+                if kind == "serial":
+                    t, rows = _timed(part, tmp / f"serial{i}", executor="inline")
+                    t_serial += t
+                    rows_serial += rows
+                else:
+                    t, rows = _timed(part, tmp / f"pool{i}", executor="process", jobs=2)
+                    t_pool += t
+                    rows_pool += rows
+                print(f"   chunk {i} {kind:6s} {t:7.1f} s   ({_load()})")
         cpu = [float(r["cpu_s"]) for r in rows_serial if r["status"] == "ok"]
         share = [float(r["cpu_share"]) for r in rows_pool if r["status"] == "ok"]
-        print(f"serial (this process)   {t_serial:8.1f} s   ({load_serial})")
-        print(f"2 local processes       {t_pool:8.1f} s   ({load_pool})")
+        share_s = [float(r["cpu_share"]) for r in rows_serial if r["status"] == "ok"]
+        print(f"serial (this process)   {t_serial:8.1f} s")
+        print(f"2 local processes       {t_pool:8.1f} s")
         print(f"ratio                   {t_pool / t_serial:8.3f}    (goal <= 0.55)")
         print(
             f"cell CPU time: mean {statistics.mean(cpu):.2f} s, median "
-            f"{statistics.median(cpu):.2f} s; CPU share of wall per cell on the pool: median "
-            f"{statistics.median(share):.2f}"
+            f"{statistics.median(cpu):.2f} s; CPU share of wall per cell, median: serial "
+            f"{statistics.median(share_s):.2f}, pool {statistics.median(share):.2f}"
         )
-        diff_sp = [k for k, v in _stable(rows_serial).items() if _stable(rows_pool).get(k) != v]
-        print(f"cells whose results differ, serial vs pool: {len(diff_sp)} of {n} {diff_sp[:6]}")
+        timed = {c.cell_id for c in sweep.cells if _budgeted(c)}
+        a, b = _stable(rows_serial), _stable(rows_pool)
+        diff_sp = [k for k in a if b.get(k) != a[k]]
+        print(
+            f"cells whose results differ, serial vs pool: {len(diff_sp)} of {n}, of them "
+            f"{len(set(diff_sp) - timed)} of the {n - len(timed)} that do not depend on timing "
+            f"(the others: MPC with a finite budget)"
+        )
 
         if have_dask:
             print(f"\n# 2. the same {n} cells on a Dask LocalCluster, {args.dask_workers} workers")
@@ -131,8 +161,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"dask LocalCluster       {t_dask:8.1f} s   ({_load()}; incl. cluster start)")
             a, b = _stable(rows_pool), _stable(rows_dask)
             diff = [k for k in a if a[k] != b.get(k)]
-            print(f"cells whose results differ, pool vs dask: {len(diff)} of {n}")
-            for k in diff[:8]:
+            print(
+                f"cells whose results differ, pool vs dask: {len(diff)} of {n}, of them "
+                f"{len(set(diff) - timed)} of the {n - len(timed)} that do not depend on timing"
+            )
+            for k in sorted(set(diff) - timed)[:8] or diff[:3]:
                 keys = [c for c in a[k] if a[k][c] != b[k].get(c)]
                 print(f"  {k}: {', '.join(keys[:6])}")
 

@@ -29,7 +29,9 @@ from icmplan.smoothing import (
 
 COB = Platform.care_o_bot_3()
 DT = COB.dt
-PROBLEMS = sorted((Path(__file__).resolve().parents[1] / "problems").glob("*"))
+PROBLEMS = sorted(
+    p for p in (Path(__file__).resolve().parents[1] / "problems").glob("*") if p.is_file()
+)
 #: Relative slack on a limit, as the run summary counts violations (SPEC §7).
 RTOL = 1e-6
 
