@@ -60,6 +60,7 @@ def _budgeted(cell: Any) -> bool:
 
 
 def _tiny(n: int, tmp: Path) -> Sweep:
+    tmp.mkdir(parents=True, exist_ok=True)
     scen = tmp / "tiny.toml"
     scen.write_text('name = "tiny"\nduration = 0.02\n[commands]\npoints = [[0, 0.1, 0, 0]]\n')
     data = {
@@ -92,6 +93,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunks", type=int, default=4, help="serial/pool turns in part 1")
     ap.add_argument("--quick", action="store_true", help="the quick sweep, and fewer tiny cells")
     ap.add_argument("--dask-workers", type=int, default=4)
+    ap.add_argument(
+        "--overhead-only",
+        type=float,
+        default=None,
+        metavar="S",
+        help="only parts 3 and 4, with S seconds of worker time per cell for the extrapolation",
+    )
     args = ap.parse_args(argv)
     try:
         import dask.distributed  # noqa: F401
@@ -101,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         have_dask = False
         print("dask not installed (pip install 'icmplan[dask]'): Dask parts skipped")
 
+    if args.overhead_only is not None:
+        with tempfile.TemporaryDirectory(prefix="bench_sweep.") as tmp_s:
+            _overhead(Path(tmp_s), args.quick, have_dask, args.overhead_only)
+        return 0
     if args.quick:
         sweep = load_sweep(ROOT / "problems" / "sweeps" / "quick.toml")
     else:
@@ -169,59 +181,63 @@ def main(argv: list[str] | None = None) -> int:
                 keys = [c for c in a[k] if a[k][c] != b[k].get(c)]
                 print(f"  {k}: {', '.join(keys[:6])}")
 
-        print("\n# 3. per-cell overhead (tiny cells: one control step each)")
-        small, big = (30, 90) if args.quick else (60, 180)
-        per_cell: dict[str, float] = {}
-        executors: list[tuple[str, dict[str, Any]]] = [
-            ("inline", {"executor": "inline"}),
-            ("process pool, 2 workers", {"executor": "process", "jobs": 2}),
-        ]
-        cluster = None
-        if have_dask:
-            from dask.distributed import LocalCluster
-
-            cluster = LocalCluster(
-                n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-            )
-            executors.append(
-                (
-                    "dask LocalCluster, 2 workers",
-                    {"executor": "dask", "scheduler": cluster.scheduler_address},
-                )
-            )
-        try:
-            for label, kw in executors:
-                times = []
-                for m in (small, big):
-                    times.append(_timed(_tiny(m, tmp / f"t{m}"), tmp / f"o-{label}-{m}", **kw)[0])
-                workers = int(kw.get("jobs", 2)) if kw["executor"] != "inline" else 1
-                slope = (times[1] - times[0]) / (big - small)
-                per_cell[label] = slope
-                print(
-                    f"{label:30s} {1e3 * slope:7.2f} ms per cell of wall time "
-                    f"({1e3 * slope * workers:.1f} ms of worker time); start-up "
-                    f"{times[0] - small * slope:.2f} s"
-                )
-        finally:
-            if cluster is not None:
-                cluster.close()
-        if have_dask:
-            d = per_cell["dask LocalCluster, 2 workers"] - per_cell["process pool, 2 workers"]
-            print(f"Dask minus process pool: {1e3 * d:.2f} ms per cell (goal < 50 ms)")
-
-        print("\n# 4. a cluster on paper")
-        rate = n / (t_pool * 2)
-        mean_cell = 1.0 / rate
-        task = per_cell.get("dask LocalCluster, 2 workers", per_cell["process pool, 2 workers"])
-        print(
-            f"cells/s per worker: {rate:.3f} (this mix, this load: {mean_cell:.2f} s per cell); "
-            f"per-task overhead of the client and scheduler: {1e3 * task:.1f} ms"
-        )
-        for w in (8, 64):
-            # Workers run cells in parallel; the client stores results one at a time.
-            t = 10_000 * max(mean_cell / w, task)
-            print(f"10,000 cells on {w:2d} workers: ~{t / 60:.0f} min ({t / 3600:.2f} h)")
+        _overhead(tmp, args.quick, have_dask, t_pool * 2 / n)
     return 0
+
+
+def _overhead(tmp: Path, quick: bool, have_dask: bool, mean_cell: float) -> None:
+    """Parts 3 and 4; ``mean_cell``: worker seconds per cell of the sweep to extrapolate."""
+    print("\n# 3. per-cell overhead (tiny cells: one control step each)")
+    small, big = (30, 90) if quick else (60, 180)
+    per_cell: dict[str, float] = {}
+    executors: list[tuple[str, dict[str, Any]]] = [
+        ("inline", {"executor": "inline"}),
+        ("process pool, 2 workers", {"executor": "process", "jobs": 2}),
+    ]
+    cluster = None
+    if have_dask:
+        from dask.distributed import LocalCluster
+
+        cluster = LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+        executors.append(
+            (
+                "dask LocalCluster, 2 workers",
+                {"executor": "dask", "scheduler": cluster.scheduler_address},
+            )
+        )
+    try:
+        for label, kw in executors:
+            times = []
+            for m in (small, big):
+                times.append(_timed(_tiny(m, tmp / f"t{m}"), tmp / f"o-{label}-{m}", **kw)[0])
+            workers = int(kw.get("jobs", 2)) if kw["executor"] != "inline" else 1
+            slope = (times[1] - times[0]) / (big - small)
+            per_cell[label] = slope
+            print(
+                f"{label:30s} {1e3 * slope:7.2f} ms per cell of wall time "
+                f"({1e3 * slope * workers:.1f} ms of worker time); start-up "
+                f"{times[0] - small * slope:.2f} s"
+            )
+    finally:
+        if cluster is not None:
+            cluster.close()
+    if have_dask:
+        d = per_cell["dask LocalCluster, 2 workers"] - per_cell["process pool, 2 workers"]
+        print(f"Dask minus process pool: {1e3 * d:.2f} ms per cell (goal < 50 ms)")
+
+    print("\n# 4. a cluster on paper")
+    rate = 1.0 / mean_cell
+    task = per_cell.get("dask LocalCluster, 2 workers", per_cell["process pool, 2 workers"])
+    print(
+        f"cells/s per worker: {rate:.3f} (this mix, this load: {mean_cell:.2f} s per cell); "
+        f"per-task overhead of the client and scheduler: {1e3 * task:.1f} ms"
+    )
+    for w in (8, 64):
+        # Workers run cells in parallel; the client stores results one at a time.
+        t = 10_000 * max(mean_cell / w, task)
+        print(f"10,000 cells on {w:2d} workers: ~{t / 60:.0f} min ({t / 3600:.2f} h)")
 
 
 if __name__ == "__main__":
