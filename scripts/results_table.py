@@ -65,9 +65,7 @@ def build_sweep(labels: list[str] | None, quick: bool, budget_ms: float | None) 
     if quick:
         names = list(dict.fromkeys(c.scenario.name for c in sweep.cells))[:2]
         cells = tuple(
-            c
-            for c in sweep.cells
-            if c.scenario.name in names and c.platform.name == "care-o-bot-3"
+            c for c in sweep.cells if c.scenario.name in names and c.platform.name == "care-o-bot-3"
         )
         sweep = replace(sweep, cells=cells)
     return sweep
