@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from icmplan.sweep import TIMING_COLUMNS, Sweep, load_sweep, run_sweep, sweep_from_dict
+from icmplan.sweep.execute import expected_cost
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -126,10 +127,11 @@ def main(argv: list[str] | None = None) -> int:
         t_serial = t_pool = 0.0
         rows_serial: list[dict[str, Any]] = []
         rows_pool: list[dict[str, Any]] = []
+        by_cost = sorted(sweep.cells, key=expected_cost, reverse=True)
         for i in range(args.chunks):
-            # Every chunk takes every chunks-th cell (a like mix); the order alternates so that a
-            # load that rises or falls during the run weighs on both alike.
-            part = replace(sweep, cells=sweep.cells[i :: args.chunks])
+            # Cells dealt out by expected cost, so every chunk has a like mix; the order
+            # alternates so that a load that rises or falls weighs on both alike.
+            part = replace(sweep, cells=tuple(by_cost[i :: args.chunks]))
             order = ("serial", "pool") if i % 2 == 0 else ("pool", "serial")
             for kind in order:
                 if kind == "serial":

@@ -40,7 +40,7 @@ from icmplan.runfile import write_summary_json
 from icmplan.sweep.cell import THREAD_VARS, Cell, CellResult, failed_row, run_cell
 from icmplan.sweep.spec import Sweep
 
-__all__ = ["CellFunction", "Executor", "SweepResult", "run_sweep"]
+__all__ = ["CellFunction", "Executor", "SweepResult", "expected_cost", "run_sweep"]
 
 #: ``cell_function(cell, timeout_s) -> CellResult``; module-level, so that it pickles.
 CellFunction = Callable[[Cell, float | None], CellResult]
@@ -236,6 +236,8 @@ def run_sweep(
         else:
             todo.append(cell)
     reused = len(rows)
+    # Longest first: a long cell started last would leave the other workers idle at the end.
+    todo.sort(key=expected_cost, reverse=True)
 
     def settle(result: CellResult) -> None:
         cell_id = str(result.row["cell_id"])
@@ -284,6 +286,13 @@ def run_sweep(
 
             result.files.update(write_figures(ordered, out / "figures", title=sweep.name))
     return result
+
+
+def expected_cost(cell: Cell) -> float:
+    """A rough guess of a cell's run time, for ordering only: its control steps, times 30 for
+    the MPC (a solve per step against a few vector operations)."""
+    steps = max(1.0, cell.scenario.duration * cell.platform.control_rate)
+    return steps * (30.0 if cell.controller_name == "mpc" else 1.0)
 
 
 # --------------------------------------------------------------------------- process pool
