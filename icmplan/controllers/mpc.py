@@ -131,7 +131,12 @@ class MPCSettings:
         (``OCPSpec.rti_steps``); 1 is the pure real-time iteration.
     budget_ms : float or None
         Time budget of one step, ms; None = the control period. IPOPT is stopped at it (its
-        ``max_wall_time``, less the step's own overhead); a step over it falls back.
+        ``max_wall_time``, or ``max_cpu_time`` with ``budget_clock="cpu"``, less the step's own
+        overhead); a step over it falls back.
+    budget_clock : "wall" | "cpu"
+        What the budget is measured in: wall time (a robot's deadline) or the CPU time of the
+        thread running the step (``time.thread_time``), which parallel runs on a loaded machine
+        do not inflate (``icmplan sweep`` uses it). ``solve_ms`` stays wall time either way.
     jit : bool
         Compile the NLP functions with the C compiler (needs gcc; see :class:`OCPSpec`).
     preview : bool
@@ -182,6 +187,7 @@ class MPCSettings:
     solver: MPCSolver = "ipopt"
     rti_steps: int = 2
     budget_ms: float | None = None
+    budget_clock: Literal["wall", "cpu"] = "wall"
     jit: bool = False
     preview: bool = False
     predict: Prediction = "hold"
@@ -210,6 +216,8 @@ class MPCSettings:
         ):
             raise _bad(f"rti_steps must be an integer ≥ 1, got {self.rti_steps!r}")
         _number("budget_ms", self.budget_ms, positive=True, allow_none=True)
+        if self.budget_clock not in ("wall", "cpu"):
+            raise _bad(f"budget_clock must be 'wall' or 'cpu', got {self.budget_clock!r}")
         _number("barrier", self.barrier, positive=True, allow_none=True)
         _number("lateral_accel", self.lateral_accel, positive=True, allow_none=True)
         _number("predict_tau", self.predict_tau, positive=True)
@@ -243,10 +251,12 @@ class MPCSettings:
         return dict(self.options)
 
     def ocp_spec(self, platform: Platform, deadline_s: float | None = None) -> OCPSpec:
-        """The OCP these settings describe; ``deadline_s`` = IPOPT's wall-time limit."""
+        """The OCP these settings describe; ``deadline_s`` = IPOPT's time limit, in the
+        budget's clock (``max_wall_time`` or ``max_cpu_time``)."""
         opts = self.solver_options()
         if deadline_s is not None and self.solver == "ipopt":
-            opts.setdefault("max_wall_time", deadline_s)
+            key = "max_cpu_time" if self.budget_clock == "cpu" else "max_wall_time"
+            opts.setdefault(key, deadline_s)
         return OCPSpec(
             platform,
             horizon=self.horizon,
@@ -337,6 +347,7 @@ class MPCController:
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
         t0 = time.perf_counter()
+        c0 = time.thread_time() if self.config.budget_clock == "cpu" else t0
         n = self.config.horizon
         acc = self._measured_accel(state)
         cmds = self._commands(command, preview, n)
@@ -363,7 +374,10 @@ class MPCController:
             reason = f"solver: {res.status}"
         else:
             reason = self._check(res, state, acc)
-        elapsed = (time.perf_counter() - t0) * 1e3
+        if self.config.budget_clock == "cpu":
+            elapsed = (time.thread_time() - c0) * 1e3
+        else:
+            elapsed = (time.perf_counter() - t0) * 1e3
         if not reason and elapsed > self.budget_ms:
             reason = f"budget: {elapsed:.2f} ms > {self.budget_ms:.2f} ms"
         if reason:
