@@ -360,19 +360,30 @@ def _run_pool(
     with _thread_env(threads):
         pool = _new_pool(jobs)
         inflight: dict[Future[CellResult], tuple[Cell, float, bool]] = {}
+
+        def submit(source: deque[Cell], isolated: bool) -> bool:
+            """Start the next cell of ``source``; False (the cell put back) if the pool broke
+            since the last wait (a worker died before its future reported it)."""
+            cell = source.popleft()
+            try:
+                fut = pool.submit(fn, cell, cell_timeout)
+            except BrokenProcessPool:
+                source.appendleft(cell)
+                return False
+            attempts[cell.cell_id] = attempts.get(cell.cell_id, 0) + 1
+            inflight[fut] = (cell, time.monotonic(), isolated)
+            return True
+
         try:
             while queue or suspects or inflight:
+                started_ok = True
                 if suspects and not inflight:
-                    cell = suspects.popleft()
-                    attempts[cell.cell_id] = attempts.get(cell.cell_id, 0) + 1
-                    inflight[pool.submit(fn, cell, cell_timeout)] = (cell, time.monotonic(), True)
+                    started_ok = submit(suspects, True)
                 isolated = bool(suspects) or any(iso for _, _, iso in inflight.values())
-                while not isolated and queue and len(inflight) < jobs:
-                    cell = queue.popleft()
-                    attempts[cell.cell_id] = attempts.get(cell.cell_id, 0) + 1
-                    inflight[pool.submit(fn, cell, cell_timeout)] = (cell, time.monotonic(), False)
+                while started_ok and not isolated and queue and len(inflight) < jobs:
+                    started_ok = submit(queue, False)
                 done, _ = wait(list(inflight), timeout=0.25, return_when=FIRST_COMPLETED)
-                broken = False
+                broken = not started_ok
                 for fut in done:
                     cell, started, iso = inflight.pop(fut)
                     try:
