@@ -76,7 +76,13 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from icmplan.kinematics import axis_velocities, icm_to_twist, unscaled_twist
+from icmplan.kinematics import (
+    axis_velocities,
+    icm_to_twist,
+    nearest_branch,
+    unscaled_twist,
+    wheel_direction,
+)
 from icmplan.platform import Platform
 from icmplan.state import WheelState
 
@@ -1327,10 +1333,7 @@ def _unbranched(platform: Platform, u: np.ndarray) -> np.ndarray:
 
 def _branch_nearest(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
     ax, ay = _axis_dir(platform, u)
-    s0 = np.arctan2(ay, ax)
-    k = np.floor((steer - s0) / np.pi + 0.5)
-    moving = np.hypot(ax, ay) > 1e-9
-    return np.where(moving, s0 + np.pi * k, steer)
+    return nearest_branch(np.arctan2(ay, ax), np.hypot(ax, ay), steer)
 
 
 def _speed_factor(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
@@ -1339,21 +1342,12 @@ def _speed_factor(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.nd
 
 
 def _direction_of_wheels(platform: Platform, steer: np.ndarray) -> np.ndarray:
-    """Unit scaled-twist direction best agreeing with the wheel angles (least squares).
-
-    The lateral constraint ``ax sin s − ay cos s = 0`` is linear in the direction twist; its
-    null vector (smallest singular vector) is the direction. Used to seed a guess at rest.
-    """
-    xy = platform.axes
-    s = np.asarray(steer, float)
-    sn, cs = np.sin(s), np.cos(s)
-    # ax = ux − y·uz/dmax, ay = uy + x·uz/dmax  (u scaled)
-    dm = platform.d_max
-    a = np.stack([sn, -cs, (-xy[:, 1] * sn - xy[:, 0] * cs) / dm], axis=1)
-    _, _, vt = np.linalg.svd(a)
-    u = vt[-1]
-    # Sign: rolling forward for the first wheel.
+    """Unit scaled-twist direction best agreeing with the wheel angles
+    (:func:`icmplan.kinematics.wheel_direction`), signed so that the first wheel rolls forward.
+    Used to seed a guess at rest."""
+    u, _ = wheel_direction(platform, steer)
     ax, ay = _axis_dir(platform, u)
-    if ax[0] * cs[0] + ay[0] * sn[0] < 0:
+    s = np.asarray(steer, float)
+    if ax[0] * np.cos(s[0]) + ay[0] * np.sin(s[0]) < 0:
         u = -u
-    return u / np.linalg.norm(u)
+    return u

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.kinematics import wheel_setpoints
+from icmplan.kinematics import wheel_setpoints, wrap_angle
 from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
 
@@ -24,7 +24,8 @@ __all__ = [
 
 
 def wrap(a: float) -> float:
-    return float((a + math.pi) % (2.0 * math.pi) - math.pi)
+    """``a`` wrapped to (−pi, pi] (:func:`icmplan.kinematics.wrap_angle`), as a float."""
+    return float(wrap_angle(a))
 
 
 def icm_of(u: np.ndarray) -> np.ndarray:
