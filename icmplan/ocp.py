@@ -610,7 +610,11 @@ class OCP:
     setpoint) is a parameter.
     """
 
-    def __init__(self, spec: OCPSpec) -> None:
+    def __init__(self, spec: OCPSpec, solver: bool | ca.Function = True) -> None:
+        """``solver``: True builds the ``nlpsol``; False defers it (``layout``, :meth:`nlp`,
+        :meth:`params`, the guesses and :meth:`shift` work, :meth:`solve` needs
+        :meth:`attach`); a ``casadi.Function`` is a solver built before for the same structure
+        (e.g. loaded from disk), checked against the layout's sizes and used as it is."""
         self.spec = spec
         p = spec.platform
         self.n_wheels = w = p.n_wheels
@@ -626,7 +630,10 @@ class OCP:
         self.nx = 5 * w if self._acc_states else 3 * w
         self.n_stage = self.nu + self.nx
         t0 = time.perf_counter()
-        self._build()
+        self.solver: ca.Function | None = None
+        self._build(solver is True)
+        if isinstance(solver, ca.Function):
+            self.attach(solver)
         self.build_s = time.perf_counter() - t0
         del n
 
@@ -637,7 +644,7 @@ class OCP:
         phi, theta = d[0], d[1]
         return ca.vertcat(ca.cos(theta) * ca.cos(phi), ca.cos(theta) * ca.sin(phi), ca.sin(theta))
 
-    def _build(self) -> None:
+    def _build(self, make_solver: bool = True) -> None:
         spec, p = self.spec, self.spec.platform
         lim = p.limits
         w, n, dt = self.n_wheels, self.horizon, spec.step
@@ -839,16 +846,33 @@ class OCP:
             qpo.update(user_qpo)
             sqp["qpsol_options"] = qpo
             opts.update(sqp)
+        if not make_solver:
+            return
         if spec.jit:
             with _jit_workdir() as tmp:
                 opts.update(_jit_options(tmp))
-                self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+                solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
         else:
-            self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+            solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+        self.attach(solver)
+
+    def attach(self, solver: ca.Function) -> None:
+        """Solve with ``solver``, an ``nlpsol`` of this structure built before (by another
+        :class:`OCP` of an equal spec, or loaded with ``casadi.Function.load``). Its sizes are
+        checked against the layout: ValueError when they differ."""
+        lay = self.layout
+        want = {"x0": lay.n_x, "p": lay.n_p, "lbg": lay.n_g, "lam_g0": lay.n_g}
+        try:
+            got = {k: solver.size1_in(solver.index_in(k)) for k in want}
+        except RuntimeError as exc:
+            raise ValueError(f"not an nlpsol: {exc}") from exc
+        if got != want:
+            raise ValueError(f"solver of another structure: sizes {got}, this OCP {want}")
+        self.solver = solver
         # Zero-copy calls through persistent arrays (Function.buffer): converting the eight
         # numpy inputs to DM and the outputs back took ~0.8 ms per call, a third of an RTI
         # step (notes/mpc.md).
-        sv = self.solver
+        sv = solver
         self._in = {
             sv.name_in(i): np.zeros(sv.size1_in(i) * sv.size2_in(i)) for i in range(sv.n_in())
         }
@@ -861,7 +885,6 @@ class OCP:
             self._buf.set_arg(i, self._in[sv.name_in(i)].data)
         for i in range(sv.n_out()):
             self._buf.set_res(i, self._out[sv.name_out(i)].data)
-        lay = self.layout
         self._in["lbx"][:] = lay.lbx  # constant bounds: set once; ubx per solve (soft)
         self._in["lbg"][:] = lay.lbg
         self._in["ubg"][:] = lay.ubg
@@ -1138,6 +1161,8 @@ class OCP:
         wheels' current steering acceleration (W,), rad/s² (default 0; the jerk rows start
         from it). The time budget is the caller's: it measures ``solve_ms``.
         """
+        if self.solver is None:
+            raise RuntimeError("OCP built with solver=False: attach() a solver first")
         if guess is None:
             guess = self.guess_hold(state, commands)
         t0 = time.perf_counter()

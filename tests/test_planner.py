@@ -480,6 +480,61 @@ def test_windows_give_the_same_plan_as_one_solve() -> None:
     )
 
 
+def test_tracking_windows_share_one_solver_build() -> None:
+    from icmplan.planner import tracking
+
+    cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    before = tracking.BUILDS
+    res = plan_commands(COB, cmd, window=60, lookahead=25)  # 4 windows, the last one short
+    assert res.success and res.info["windows"] == 4
+    assert tracking.BUILDS - before == 1
+    assert res.info["cached"] is False
+
+
+def test_ocp_shares_a_solver_of_the_same_structure() -> None:
+    from icmplan.ocp import OCP, OCPSpec
+    from icmplan.state import WheelState
+
+    cmd = np.tile([0.2, 0.0, 0.1], (12, 1))
+    spec = OCPSpec(COB, horizon=12)
+    built = OCP(spec)
+    deferred = OCP(spec, solver=False)
+    assert deferred.solver is None and deferred.layout.n_x == built.layout.n_x
+    st = WheelState.at_rest(COB, np.zeros(COB.n_wheels))
+    np.testing.assert_array_equal(deferred.guess_hold(st, cmd).x, built.guess_hold(st, cmd).x)
+    with pytest.raises(RuntimeError, match="solver=False"):
+        deferred.solve(st, cmd)
+    assert built.solver is not None
+    shared = OCP(spec, solver=built.solver)
+    a, b = built.solve(st, cmd), shared.solve(st, cmd)
+    assert a.success and b.success
+    np.testing.assert_allclose(a.guess.x, b.guess.x, atol=1e-9)
+    with pytest.raises(ValueError, match="another structure"):
+        OCP(OCPSpec(COB, horizon=13), solver=built.solver)
+
+
+def test_a_second_tracking_run_loads_its_solver_from_the_cache(tmp_path: Path) -> None:
+    from icmplan.planner import tracking
+
+    cmd = step_command(60, 30, (0.3, 0.0, 0.0), (0.3, 0.0, 0.4))
+    first = plan_commands(COB, cmd, window=40, lookahead=15, cache=tmp_path)
+    before = tracking.BUILDS
+    second = plan_commands(COB, cmd, window=40, lookahead=15, cache=SolverCache(tmp_path))
+    assert tracking.BUILDS == before  # nothing built: the solver came from disk
+    assert first.info["cached"] is False and second.info["cached"] is True
+    assert len(list(tmp_path.glob("track-*.casadi"))) == 1
+    assert first.run is not None and second.run is not None
+    np.testing.assert_allclose(first.run.steer, second.run.steer, atol=1e-9)
+    assert second.summary()["violations"] == 0
+    # Another window size is another structure; a damaged entry is rebuilt.
+    other = plan_commands(COB, cmd, window=30, lookahead=10, cache=tmp_path)
+    assert other.info["cached"] is False
+    for f in tmp_path.glob("track-*.casadi"):
+        f.write_bytes(b"not a solver")
+    third = plan_commands(COB, cmd, window=40, lookahead=15, cache=tmp_path)
+    assert third.success and third.info["cached"] is False
+
+
 def test_plan_dispatches_on_the_scenario() -> None:
     sc = Scenario(
         name="cmd",

@@ -92,7 +92,7 @@ def plan(
 
     ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to pose tasks;
     ``progress(done, total)`` is called as solves finish; ``cache`` (a directory) keeps the
-    built solvers of pose tasks on disk for the next run. Bad input raises
+    built solvers (pose tasks and command tracking) on disk for the next run. Bad input raises
     :class:`~icmplan.errors.InputError`; a plan that cannot be found is a result with
     ``success=False``.
     """
@@ -119,4 +119,5 @@ def plan(
         lookahead=lookahead,
         weights=weights,
         options=options,
+        cache=cache,
     )

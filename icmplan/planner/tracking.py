@@ -23,15 +23,18 @@ window looks ``lookahead`` steps ahead; that is not the one full-horizon optimum
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from icmplan.errors import InputError
 from icmplan.kinematics import clamp_command
-from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.planner.cache import SolverCache, as_cache
 from icmplan.planner.check import check_plan
 from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
 from icmplan.platform import Platform
@@ -52,6 +55,60 @@ TRACK_WEIGHTS = Weights(
 
 #: IPOPT options of command tracking (offline: no time budget; cold starts).
 _TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+
+
+#: Number of tracking solvers built (``nlpsol`` calls) in this process: one per plan and
+#: structure, none on a cache hit (the tests count them).
+BUILDS = 0
+
+
+def track_ocp(
+    platform: Platform,
+    horizon: int,
+    weights: Weights,
+    options: Mapping[str, Any],
+    cache: SolverCache | None = None,
+) -> tuple[OCP, bool]:
+    """The tracking OCP of ``horizon`` nodes, its solver loaded from ``cache`` when an entry
+    of this structure is there (else built, and stored); and whether it was a hit.
+
+    Every window of a plan has this one structure (the last, short window is padded to it),
+    so a plan builds one solver; its data (commands, initial wheel state, warm start) are
+    parameters and the initial point. The symbolic OCP (layout, guesses, shift) is still
+    built on a hit, without its ``nlpsol``: about half of the build."""
+    global BUILDS
+    spec = OCPSpec(
+        platform,
+        horizon=horizon,
+        weights=weights,
+        options={**_TRACK_IPOPT, **options},
+        track_floor=TRACK_FLOOR,
+    )
+    key = ""
+    if cache is not None:
+        key = SolverCache.key(
+            "track",
+            {
+                "platform": platform.to_dict(),
+                "spec": spec.to_dict(),
+                "ipopt": {**IPOPT_DEFAULTS, **spec.options},
+            },
+        )
+        t0 = time.perf_counter()
+        hit = cache.load(key)
+        if hit is not None:
+            try:
+                ocp = OCP(spec, solver=hit[0])
+            except ValueError:  # an entry of another structure under this key: rebuild
+                pass
+            else:
+                ocp.build_s = time.perf_counter() - t0
+                return ocp, True
+    ocp = OCP(spec)
+    BUILDS += 1
+    if cache is not None and ocp.solver is not None:
+        cache.store(key, ocp.solver, {"n_x": np.array([ocp.layout.n_x])})
+    return ocp, False
 
 
 def _check_inputs(
@@ -126,6 +183,7 @@ def plan_commands(
     lookahead: int = 250,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
+    cache: SolverCache | str | Path | None = None,
 ) -> PlanResult:
     """Track a whole command profile with the future known (see the module docstring). (Long
     by its documentation and the window loop, kept in one place so the state carried from one
@@ -144,6 +202,9 @@ def plan_commands(
     weights, options
         Cost weights (default :data:`TRACK_WEIGHTS`, with the OCP's ``track_floor`` =
         :data:`TRACK_FLOOR`) and IPOPT options of the :class:`~icmplan.ocp.OCPSpec`.
+    cache : SolverCache, path or None
+        Keep the built tracking solver on disk (keyed by its structure: platform, window
+        size, weights, options) for the next run; None builds it.
 
     Returns
     -------
@@ -158,15 +219,7 @@ def plan_commands(
     horizon = min(n, window)
     keep = horizon if n <= window else window - lookahead
     n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
-    ocp = OCP(
-        OCPSpec(
-            platform,
-            horizon=horizon,
-            weights=weights,
-            options={**_TRACK_IPOPT, **options},
-            track_floor=TRACK_FLOOR,
-        )
-    )
+    ocp, cached = track_ocp(platform, horizon, weights, options, as_cache(cache))
     state = WheelState.at_rest(platform, steer0)
     chunks: list[tuple[OCPResult, int]] = []
     guess: Guess | None = None
@@ -231,7 +284,9 @@ def plan_commands(
         "options": options,
     }
     totals.update(solve_time=solve_s, iterations=iters, solves=tries)
-    return _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
+    res = _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
+    res.info["cached"] = cached
+    return res
 
 
 def _track_result(
