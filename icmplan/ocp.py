@@ -610,11 +610,18 @@ class OCP:
     setpoint) is a parameter.
     """
 
-    def __init__(self, spec: OCPSpec, solver: bool | ca.Function = True) -> None:
+    def __init__(
+        self,
+        spec: OCPSpec,
+        solver: bool | ca.Function = True,
+        bounds: Mapping[str, np.ndarray] | None = None,
+    ) -> None:
         """``solver``: True builds the ``nlpsol``; False defers it (``layout``, :meth:`nlp`,
         :meth:`params`, the guesses and :meth:`shift` work, :meth:`solve` needs
         :meth:`attach`); a ``casadi.Function`` is a solver built before for the same structure
-        (e.g. loaded from disk), checked against the layout's sizes and used as it is."""
+        (e.g. loaded from disk), checked against the layout's sizes and used as it is. With
+        such a solver, ``bounds`` (:meth:`bounds` of an OCP of an equal spec) skips the
+        symbolic build too: the layout comes from them, and :meth:`nlp` is not available."""
         self.spec = spec
         p = spec.platform
         self.n_wheels = w = p.n_wheels
@@ -631,7 +638,23 @@ class OCP:
         self.n_stage = self.nu + self.nx
         t0 = time.perf_counter()
         self.solver: ca.Function | None = None
-        self._build(solver is True)
+        self._nlp: NLP | None = None
+        if bounds is not None and isinstance(solver, ca.Function):
+            b = {k: np.asarray(bounds[k], float) for k in ("lbx", "ubx", "lbg", "ubg")}
+            self.n_x, self.n_g = len(b["lbx"]), len(b["lbg"])
+            ng_stage = [int(v) for v in np.asarray(bounds["ng_stage"])]
+            if len(ng_stage) != n + 1:  # N stages and the terminal rows
+                raise ValueError(f"bounds of another horizon: {len(ng_stage) - 1} ≠ {n}")
+            self.layout = self._make_layout(
+                list(b["lbx"]),
+                list(b["ubx"]),
+                list(b["lbg"]),
+                list(b["ubg"]),
+                ng_stage,
+                int(np.asarray(bounds["n_p"]).ravel()[0]),
+            )
+        else:
+            self._build(solver is True)
         if isinstance(solver, ca.Function):
             self.attach(solver)
         self.build_s = time.perf_counter() - t0
@@ -951,7 +974,22 @@ class OCP:
     def nlp(self) -> NLP:
         """The symbolic NLP (x, p, f, g) and its layout, for a caller that extends it and
         builds its own solver (see :class:`NLP`)."""
+        if self._nlp is None:
+            raise RuntimeError("OCP made from a solver and bounds: no symbolic NLP")
         return self._nlp
+
+    def bounds(self) -> dict[str, np.ndarray]:
+        """The arrays that, with this OCP's solver, make an equal OCP without the symbolic
+        build (``OCP(spec, solver, bounds)``; e.g. stored next to the solver on disk)."""
+        lay = self.layout
+        return {
+            "lbx": np.array(lay.lbx),
+            "ubx": np.array(lay.ubx),
+            "lbg": np.array(lay.lbg),
+            "ubg": np.array(lay.ubg),
+            "ng_stage": np.array(lay.ng_stage, dtype=np.int64),
+            "n_p": np.array([lay.n_p], dtype=np.int64),
+        }
 
     # ------------------------------------------------------------------ guesses
     def params(

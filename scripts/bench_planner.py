@@ -6,7 +6,11 @@
 2. Command tracking: the plan against the closed-loop MPC (no smoothing on either) on
    ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
-   command of constant forward speed, oscillating rotation and sideways drift, with stops).
+   command of constant forward speed, oscillating rotation and sideways drift, with stops):
+   the default windows with an empty solver cache, then warm (median of ``--repeats``), and
+   the old setting (``--old-window``, ``--old-lookahead``) in the same run for comparison
+   (not at 300 s unless ``--full``). The load average is printed before and after each row:
+   the machine is shared.
 
 Usage::
 
@@ -18,7 +22,9 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import resource
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -27,6 +33,7 @@ import numpy as np
 
 from icmplan.controllers import make_controller
 from icmplan.planner import PlanResult, bang_bang_time, plan_commands, plan_poses
+from icmplan.planner.tracking import LOOKAHEAD, WINDOW
 from icmplan.platform import Platform
 from icmplan.runfile import summarize
 from icmplan.scenario import PoseTask, Scenario, Sine, load_scenario
@@ -63,6 +70,11 @@ def long_command(duration: float) -> Scenario:
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def load() -> str:
+    """The 1-minute load average (2 cores, shared)."""
+    return f"{os.getloadavg()[0]:.1f}"
 
 
 def pose_section(p: Platform, quick: bool, repeats: int) -> None:
@@ -153,26 +165,40 @@ def tracking_section(p: Platform, quick: bool) -> None:
         )
 
 
-def timing_section(p: Platform, quick: bool, full: bool, window: int, lookahead: int) -> None:
+def timing_section(
+    p: Platform, quick: bool, full: bool, window: int, lookahead: int, repeats: int, old: tuple
+) -> None:
     print(
         f"== solve times of command tracking at 50 Hz (window {window} steps, "
-        f"lookahead {lookahead})"
+        f"lookahead {lookahead}; old setting {old[0]}/{old[1]})"
     )
     durations = [2.0, 4.0] if quick else [10.0, 60.0, 300.0]
-    for dur in durations:
-        sc = long_command(dur)
-        _, cmd = sc.sample(p.dt)
-        t0 = time.perf_counter()
-        res = plan_commands(p, cmd, scenario=sc.name, window=window, lookahead=lookahead)
-        wall = time.perf_counter() - t0
-        s = res.summary()
-        print(
-            f"  {dur:g} s ({len(cmd)} steps): {res.status}, {s.get('windows', 0)} windows, "
-            f"{res.iterations} iterations, build {res.build_time:.1f} s, solve "
-            f"{res.solve_time:.1f} s, wall {wall:.1f} s, tracking_rms "
-            f"{s.get('tracking_rms', np.nan):.5f} m/s, violations {s.get('violations')}, "
-            f"peak RSS {peak_rss_mb():.0f} MB"
-        )
+    with tempfile.TemporaryDirectory() as cache:
+        for dur in durations:
+            sc = long_command(dur)
+            _, cmd = sc.sample(p.dt)
+            runs = [("cold cache", window, lookahead, cache)]
+            runs += [("warm cache", window, lookahead, cache)] * max(repeats, 1)
+            if full or dur < 300.0:
+                runs.append(("old setting, no cache", old[0], old[1], None))
+            warm: list[float] = []
+            for label, w, la, c in runs:
+                l0 = load()
+                t0 = time.perf_counter()
+                res = plan_commands(p, cmd, scenario=sc.name, window=w, lookahead=la, cache=c)
+                wall = time.perf_counter() - t0
+                s = res.summary()
+                if label == "warm cache":
+                    warm.append(wall)
+                print(
+                    f"  {dur:g} s ({len(cmd)} steps), {label} ({w}/{la}): {res.status}, "
+                    f"{s.get('windows', 0)} windows, {res.iterations} iterations, build "
+                    f"{res.build_time:.1f} s, solve {res.solve_time:.1f} s, wall {wall:.1f} s, "
+                    f"tracking_rms {s.get('tracking_rms', np.nan):.5f} m/s, violations "
+                    f"{s.get('violations')}, peak RSS {peak_rss_mb():.0f} MB, load {l0}->{load()}"
+                )
+            if warm:
+                print(f"  {dur:g} s: warm-cache wall median {statistics.median(warm):.1f} s")
     if full and not quick:
         sc = long_command(60.0)
         _, cmd = sc.sample(p.dt)
@@ -194,8 +220,10 @@ def main() -> None:
         "--only", choices=["pose", "track", "time"], help="run one section only", default=None
     )
     ap.add_argument("--repeats", type=int, default=3, help="warm-cache runs per pose task (median)")
-    ap.add_argument("--window", type=int, default=600, help="window of long scenarios, steps")
-    ap.add_argument("--lookahead", type=int, default=250, help="lookahead of a window, steps")
+    ap.add_argument("--window", type=int, default=WINDOW, help="window of long scenarios, steps")
+    ap.add_argument("--lookahead", type=int, default=LOOKAHEAD, help="lookahead of a window")
+    ap.add_argument("--old-window", type=int, default=600, help="window to compare with")
+    ap.add_argument("--old-lookahead", type=int, default=250, help="lookahead to compare with")
     args = ap.parse_args()
     p = Platform.care_o_bot_3()
     if args.only in (None, "pose"):
@@ -203,7 +231,8 @@ def main() -> None:
     if args.only in (None, "track"):
         tracking_section(p, args.quick)
     if args.only in (None, "time"):
-        timing_section(p, args.quick, args.full, args.window, args.lookahead)
+        old = (args.old_window, args.old_lookahead)
+        timing_section(p, args.quick, args.full, args.window, args.lookahead, args.repeats, old)
 
 
 if __name__ == "__main__":

@@ -511,6 +511,13 @@ def test_ocp_shares_a_solver_of_the_same_structure() -> None:
     np.testing.assert_allclose(a.guess.x, b.guess.x, atol=1e-9)
     with pytest.raises(ValueError, match="another structure"):
         OCP(OCPSpec(COB, horizon=13), solver=built.solver)
+    # From the solver and the stored bounds: no symbolic build, the same layout and solve.
+    light = OCP(spec, solver=built.solver, bounds=built.bounds())
+    np.testing.assert_array_equal(light.layout.ubg, built.layout.ubg)
+    assert light.layout.g_stage == built.layout.g_stage
+    np.testing.assert_allclose(light.solve(st, cmd).guess.x, a.guess.x, atol=1e-9)
+    with pytest.raises(RuntimeError, match="no symbolic NLP"):
+        light.nlp()
 
 
 def test_a_second_tracking_run_loads_its_solver_from_the_cache(tmp_path: Path) -> None:

@@ -45,7 +45,7 @@ from icmplan.planner.result import (
     Reference,
     reference,
 )
-from icmplan.planner.tracking import TRACK_FLOOR, TRACK_WEIGHTS, plan_commands
+from icmplan.planner.tracking import LOOKAHEAD, TRACK_FLOOR, TRACK_WEIGHTS, WINDOW, plan_commands
 from icmplan.platform import Platform
 from icmplan.scenario import Scenario
 
@@ -80,8 +80,8 @@ def plan(
     scenario: Scenario,
     *,
     progress: Progress | None = None,
-    window: int = 600,
-    lookahead: int = 250,
+    window: int = WINDOW,
+    lookahead: int = LOOKAHEAD,
     max_duration: float | None = None,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,

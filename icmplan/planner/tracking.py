@@ -41,7 +41,11 @@ from icmplan.platform import Platform
 from icmplan.runfile import count_flips
 from icmplan.state import WheelState
 
-__all__ = ["TRACK_FLOOR", "TRACK_WEIGHTS", "plan_commands"]
+__all__ = ["LOOKAHEAD", "TRACK_FLOOR", "TRACK_WEIGHTS", "WINDOW", "plan_commands", "track_ocp"]
+
+#: Default window and lookahead of long scenarios, steps (see the module docstring).
+WINDOW = 300
+LOOKAHEAD = 100
 
 #: Cost of command tracking. The OCP weights node k's error by ``track/(|t*_cmd,k|² +
 #: (floor·drive_speed)²)``; with floor 10 and track = floor² that is ``‖err‖²/drive_speed²``
@@ -53,8 +57,18 @@ TRACK_WEIGHTS = Weights(
     track=TRACK_FLOOR**2, steer_accel=1e-7, drive_accel=1e-7, steer_rate=1e-6, lateral=1e-6
 )
 
-#: IPOPT options of command tracking (offline: no time budget; cold starts).
-_TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+#: IPOPT options of command tracking (offline: no time budget). Warm starts: a window starts
+#: from the previous one shifted, its multipliers included, with a small initial barrier
+#: parameter; from the cold seeds (wheels held) that converges too. On the bench's 60 s command
+#: the easy windows took 7-9 iterations instead of 14-18, the tracking unchanged
+#: (``notes/planner.md``).
+_TRACK_IPOPT: Mapping[str, Any] = {
+    "max_iter": 1000,
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-4,
+    "warm_start_bound_push": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+}
 
 
 #: Number of tracking solvers built (``nlpsol`` calls) in this process: one per plan and
@@ -74,8 +88,8 @@ def track_ocp(
 
     Every window of a plan has this one structure (the last, short window is padded to it),
     so a plan builds one solver; its data (commands, initial wheel state, warm start) are
-    parameters and the initial point. The symbolic OCP (layout, guesses, shift) is still
-    built on a hit, without its ``nlpsol``: about half of the build."""
+    parameters and the initial point. On a hit neither the ``nlpsol`` nor the symbolic OCP is
+    built: the layout comes from the stored bounds (:meth:`OCP.bounds`)."""
     global BUILDS
     spec = OCPSpec(
         platform,
@@ -98,8 +112,12 @@ def track_ocp(
         hit = cache.load(key)
         if hit is not None:
             try:
-                ocp = OCP(spec, solver=hit[0])
-            except ValueError:  # an entry of another structure under this key: rebuild
+                ocp = OCP(spec, solver=hit[0], bounds=hit[1])
+            except (
+                ValueError,
+                KeyError,
+                IndexError,
+            ):  # an entry of another structure under this key: rebuild
                 pass
             else:
                 ocp.build_s = time.perf_counter() - t0
@@ -107,7 +125,7 @@ def track_ocp(
     ocp = OCP(spec)
     BUILDS += 1
     if cache is not None and ocp.solver is not None:
-        cache.store(key, ocp.solver, {"n_x": np.array([ocp.layout.n_x])})
+        cache.store(key, ocp.solver, ocp.bounds())
     return ocp, False
 
 
@@ -179,8 +197,8 @@ def plan_commands(
     initial_steer: Any = None,
     scenario: str = "",
     progress: Progress | None = None,
-    window: int = 600,
-    lookahead: int = 250,
+    window: int = WINDOW,
+    lookahead: int = LOOKAHEAD,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
     cache: SolverCache | str | Path | None = None,
@@ -284,9 +302,9 @@ def plan_commands(
         "options": options,
     }
     totals.update(solve_time=solve_s, iterations=iters, solves=tries)
-    res = _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
-    res.info["cached"] = cached
-    return res
+    out = _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
+    out.info["cached"] = cached
+    return out
 
 
 def _track_result(
