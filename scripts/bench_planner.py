@@ -165,6 +165,11 @@ def tracking_section(p: Platform, quick: bool) -> None:
         )
 
 
+#: IPOPT options of the old setting: cold starts (``mu_init`` IPOPT's default), as before
+#: the warm starts of the windows.
+OLD_OPTIONS = {"warm_start_init_point": "no", "mu_init": 0.1}
+
+
 def timing_section(
     p: Platform, quick: bool, full: bool, window: int, lookahead: int, repeats: int, old: tuple
 ) -> None:
@@ -173,19 +178,27 @@ def timing_section(
         f"lookahead {lookahead}; old setting {old[0]}/{old[1]})"
     )
     durations = [2.0, 4.0] if quick else [10.0, 60.0, 300.0]
-    with tempfile.TemporaryDirectory() as cache:
-        for dur in durations:
+    for dur in durations:
+        with tempfile.TemporaryDirectory() as cache:  # empty for each duration's first row
             sc = long_command(dur)
             _, cmd = sc.sample(p.dt)
             runs = [("cold cache", window, lookahead, cache)]
             runs += [("warm cache", window, lookahead, cache)] * max(repeats, 1)
             if full or dur < 300.0:
-                runs.append(("old setting, no cache", old[0], old[1], None))
+                runs.append(("old setting (cold starts), no cache", old[0], old[1], None))
             warm: list[float] = []
             for label, w, la, c in runs:
                 l0 = load()
                 t0 = time.perf_counter()
-                res = plan_commands(p, cmd, scenario=sc.name, window=w, lookahead=la, cache=c)
+                res = plan_commands(
+                    p,
+                    cmd,
+                    scenario=sc.name,
+                    window=w,
+                    lookahead=la,
+                    cache=c,
+                    options=OLD_OPTIONS if label.startswith("old") else None,
+                )
                 wall = time.perf_counter() - t0
                 s = res.summary()
                 if label == "warm cache":
