@@ -182,7 +182,9 @@ def timing_section(
         with tempfile.TemporaryDirectory() as cache:  # empty for each duration's first row
             sc = long_command(dur)
             _, cmd = sc.sample(p.dt)
-            runs = [("cold cache", window, lookahead, cache)]
+            runs: list[tuple[str, int, int, str | None]] = [
+                ("cold cache", window, lookahead, cache)
+            ]
             runs += [("warm cache", window, lookahead, cache)] * max(repeats, 1)
             if full or dur < 300.0:
                 runs.append(("old setting (cold starts), no cache", old[0], old[1], None))
