@@ -271,6 +271,21 @@ def test_plan_cli_cache_option(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "s").read_text())["plan_success"]
 
 
+def test_plan_cli_cache_option_on_a_command_scenario(tmp_path: Path) -> None:
+    from icmplan.cli import main
+
+    toml = tmp_path / "c.toml"
+    toml.write_text(
+        'duration = 0.6\n[commands]\ninterp = "hold"\n'
+        "points = [[0.0, 0.2, 0.0, 0.0], [0.3, 0.2, 0.0, 0.3]]\n"
+    )
+    cache = tmp_path / "cache"
+    for _ in range(2):
+        assert main(["plan", str(toml), "--cache", str(cache), "--json", str(tmp_path / "s")]) == 0
+    assert len(list(cache.glob("track-*.casadi"))) == 1
+    assert json.loads((tmp_path / "s").read_text())["plan_success"]
+
+
 def test_goal_equal_to_start_is_a_single_row_at_rest() -> None:
     res = plan_poses(COB, task((0.0, 0.0, 0.0)), initial_steer=0.0)
     assert res.success and res.run is not None and res.run.n == 1
