@@ -18,6 +18,15 @@ and starts the next from the state there, warm-started from the shifted solution
 solve over thousands of nodes is slower and no better (the problem is not convex: one long
 solve lands in poorer local optima more often; see ``notes/planner.md``). The kept part of a
 window looks ``lookahead`` steps ahead; that is not the one full-horizon optimum.
+
+Build once, solve many: every window has one structure (the last, short one is padded with its
+last command), so a plan builds one solver (:func:`track_ocp`) and passes each window's data as
+parameters (commands, the wheel state where the previous window's kept part ends) and initial
+point (the previous solution shifted, multipliers included: IPOPT warm starts with a small
+initial barrier parameter). With a :class:`~icmplan.planner.cache.SolverCache` the solver and
+its bounds are stored on disk, and a second run with the same structure builds nothing.
+Windows of 300 steps with 100 of lookahead (the defaults) were as good as 600/250 on the
+bench's commands and about twice as fast (``notes/planner.md``).
 """
 
 from __future__ import annotations
