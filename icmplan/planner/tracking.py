@@ -25,7 +25,7 @@ parameters (commands, the wheel state where the previous window's kept part ends
 point (the previous solution shifted, multipliers included: IPOPT warm starts with a small
 initial barrier parameter). With a :class:`~icmplan.planner.cache.SolverCache` the solver and
 its bounds are stored on disk, and a second run with the same structure builds nothing.
-Windows of 300 steps with 100 of lookahead (the defaults) were as good as 600/250 on the
+Windows of 350 steps with 150 of lookahead (the defaults) were nearly as good as 600/250 on the
 bench's commands and about twice as fast (``notes/planner.md``).
 """
 
@@ -53,8 +53,8 @@ from icmplan.state import WheelState
 __all__ = ["LOOKAHEAD", "TRACK_FLOOR", "TRACK_WEIGHTS", "WINDOW", "plan_commands", "track_ocp"]
 
 #: Default window and lookahead of long scenarios, steps (see the module docstring).
-WINDOW = 300
-LOOKAHEAD = 100
+WINDOW = 350
+LOOKAHEAD = 150
 
 #: Cost of command tracking. The OCP weights node k's error by ``track/(|t*_cmd,k|² +
 #: (floor·drive_speed)²)``; with floor 10 and track = floor² that is ``‖err‖²/drive_speed²``
