@@ -22,11 +22,11 @@ window looks ``lookahead`` steps ahead; that is not the one full-horizon optimum
 Build once, solve many: every window has one structure (the last, short one is padded with its
 last command), so a plan builds one solver (:func:`track_ocp`) and passes each window's data as
 parameters (commands, the wheel state where the previous window's kept part ends) and initial
-point (the previous solution shifted, multipliers included: IPOPT warm starts with a small
-initial barrier parameter). With a :class:`~icmplan.planner.cache.SolverCache` the solver and
-its bounds are stored on disk, and a second run with the same structure builds nothing.
-Windows of 350 steps with 150 of lookahead (the defaults) were nearly as good as 600/250 on the
-bench's commands and about twice as fast (``notes/planner.md``).
+point (the previous solution shifted; IPOPT starts cold from it). With a
+:class:`~icmplan.planner.cache.SolverCache` the solver and its bounds are stored on disk, and a
+second run with the same structure builds nothing. Windows of 350 steps with 150 of lookahead
+(the defaults) were about twice as fast as 600/250 on the bench's 300 s command, with a
+tracking RMS 7 % higher (``notes/planner.md``).
 """
 
 from __future__ import annotations
@@ -66,18 +66,11 @@ TRACK_WEIGHTS = Weights(
     track=TRACK_FLOOR**2, steer_accel=1e-7, drive_accel=1e-7, steer_rate=1e-6, lateral=1e-6
 )
 
-#: IPOPT options of command tracking (offline: no time budget). Warm starts: a window starts
-#: from the previous one shifted, its multipliers included, with a small initial barrier
-#: parameter; from the cold seeds (wheels held) that converges too. On the bench's 60 s command
-#: the easy windows took 7-9 iterations instead of 14-18, the tracking unchanged
-#: (``notes/planner.md``).
-_TRACK_IPOPT: Mapping[str, Any] = {
-    "max_iter": 1000,
-    "warm_start_init_point": "yes",
-    "mu_init": 1e-4,
-    "warm_start_bound_push": 1e-6,
-    "warm_start_mult_bound_push": 1e-6,
-}
+#: IPOPT options of command tracking (offline: no time budget; cold starts from the shifted
+#: primal point). Warm starts with the multipliers and ``mu_init`` 1e-4 halved the iterations
+#: of the easy windows but made windows at the stops land in poorer local optima (300 s bench
+#: command: RMS 0.0037 vs 0.0026 at 350/150; ``notes/planner.md``), so they are off.
+_TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
 
 
 #: Number of tracking solvers built (``nlpsol`` calls) in this process: one per plan and
