@@ -165,8 +165,8 @@ def tracking_section(p: Platform, quick: bool) -> None:
         )
 
 
-#: IPOPT options of the old setting: cold starts (``mu_init`` IPOPT's default), as before
-#: the warm starts of the windows.
+#: IPOPT options of the old setting: cold starts (``mu_init`` IPOPT's default), as the default
+#: (kept explicit should the default change).
 OLD_OPTIONS = {"warm_start_init_point": "no", "mu_init": 0.1}
 
 
