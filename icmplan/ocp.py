@@ -616,7 +616,18 @@ class OCP:
     setpoint) is a parameter.
     """
 
-    def __init__(self, spec: OCPSpec) -> None:
+    def __init__(
+        self,
+        spec: OCPSpec,
+        solver: bool | ca.Function = True,
+        bounds: Mapping[str, np.ndarray] | None = None,
+    ) -> None:
+        """``solver``: True builds the ``nlpsol``; False defers it (``layout``, :meth:`nlp`,
+        :meth:`params`, the guesses and :meth:`shift` work, :meth:`solve` needs
+        :meth:`attach`); a ``casadi.Function`` is a solver built before for the same structure
+        (e.g. loaded from disk), checked against the layout's sizes and used as it is. With
+        such a solver, ``bounds`` (:meth:`bounds` of an OCP of an equal spec) skips the
+        symbolic build too: the layout comes from them, and :meth:`nlp` is not available."""
         self.spec = spec
         p = spec.platform
         self.n_wheels = w = p.n_wheels
@@ -632,7 +643,26 @@ class OCP:
         self.nx = 5 * w if self._acc_states else 3 * w
         self.n_stage = self.nu + self.nx
         t0 = time.perf_counter()
-        self._build()
+        self.solver: ca.Function | None = None
+        self._nlp: NLP | None = None
+        if bounds is not None and isinstance(solver, ca.Function):
+            b = {k: np.asarray(bounds[k], float) for k in ("lbx", "ubx", "lbg", "ubg")}
+            self.n_x, self.n_g = len(b["lbx"]), len(b["lbg"])
+            ng_stage = [int(v) for v in np.asarray(bounds["ng_stage"])]
+            if len(ng_stage) != n + 1:  # N stages and the terminal rows
+                raise ValueError(f"bounds of another horizon: {len(ng_stage) - 1} ≠ {n}")
+            self.layout = self._make_layout(
+                list(b["lbx"]),
+                list(b["ubx"]),
+                list(b["lbg"]),
+                list(b["ubg"]),
+                ng_stage,
+                int(np.asarray(bounds["n_p"]).ravel()[0]),
+            )
+        else:
+            self._build(solver is True)
+        if isinstance(solver, ca.Function):
+            self.attach(solver)
         self.build_s = time.perf_counter() - t0
         del n
 
@@ -643,7 +673,7 @@ class OCP:
         phi, theta = d[0], d[1]
         return ca.vertcat(ca.cos(theta) * ca.cos(phi), ca.cos(theta) * ca.sin(phi), ca.sin(theta))
 
-    def _build(self) -> None:
+    def _build(self, make_solver: bool = True) -> None:
         spec, p = self.spec, self.spec.platform
         lim = p.limits
         w, n, dt = self.n_wheels, self.horizon, spec.step
@@ -845,16 +875,33 @@ class OCP:
             qpo.update(user_qpo)
             sqp["qpsol_options"] = qpo
             opts.update(sqp)
+        if not make_solver:
+            return
         if spec.jit:
             with _jit_workdir() as tmp:
                 opts.update(_jit_options(tmp))
-                self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+                solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
         else:
-            self.solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+            solver = ca.nlpsol("icmplan_ocp", spec.solver, nlp, opts)
+        self.attach(solver)
+
+    def attach(self, solver: ca.Function) -> None:
+        """Solve with ``solver``, an ``nlpsol`` of this structure built before (by another
+        :class:`OCP` of an equal spec, or loaded with ``casadi.Function.load``). Its sizes are
+        checked against the layout: ValueError when they differ."""
+        lay = self.layout
+        want = {"x0": lay.n_x, "p": lay.n_p, "lbg": lay.n_g, "lam_g0": lay.n_g}
+        try:
+            got = {k: solver.size1_in(solver.index_in(k)) for k in want}
+        except RuntimeError as exc:
+            raise ValueError(f"not an nlpsol: {exc}") from exc
+        if got != want:
+            raise ValueError(f"solver of another structure: sizes {got}, this OCP {want}")
+        self.solver = solver
         # Zero-copy calls through persistent arrays (Function.buffer): converting the eight
         # numpy inputs to DM and the outputs back took ~0.8 ms per call, a third of an RTI
         # step (notes/mpc.md).
-        sv = self.solver
+        sv = solver
         self._in = {
             sv.name_in(i): np.zeros(sv.size1_in(i) * sv.size2_in(i)) for i in range(sv.n_in())
         }
@@ -867,7 +914,6 @@ class OCP:
             self._buf.set_arg(i, self._in[sv.name_in(i)].data)
         for i in range(sv.n_out()):
             self._buf.set_res(i, self._out[sv.name_out(i)].data)
-        lay = self.layout
         self._in["lbx"][:] = lay.lbx  # constant bounds: set once; ubx per solve (soft)
         self._in["lbg"][:] = lay.lbg
         self._in["ubg"][:] = lay.ubg
@@ -934,7 +980,22 @@ class OCP:
     def nlp(self) -> NLP:
         """The symbolic NLP (x, p, f, g) and its layout, for a caller that extends it and
         builds its own solver (see :class:`NLP`)."""
+        if self._nlp is None:
+            raise RuntimeError("OCP made from a solver and bounds: no symbolic NLP")
         return self._nlp
+
+    def bounds(self) -> dict[str, np.ndarray]:
+        """The arrays that, with this OCP's solver, make an equal OCP without the symbolic
+        build (``OCP(spec, solver, bounds)``; e.g. stored next to the solver on disk)."""
+        lay = self.layout
+        return {
+            "lbx": np.array(lay.lbx),
+            "ubx": np.array(lay.ubx),
+            "lbg": np.array(lay.lbg),
+            "ubg": np.array(lay.ubg),
+            "ng_stage": np.array(lay.ng_stage, dtype=np.int64),
+            "n_p": np.array([lay.n_p], dtype=np.int64),
+        }
 
     # ------------------------------------------------------------------ guesses
     def params(
@@ -1144,6 +1205,8 @@ class OCP:
         wheels' current steering acceleration (W,), rad/s² (default 0; the jerk rows start
         from it). The time budget is the caller's: it measures ``solve_ms``.
         """
+        if self.solver is None:
+            raise RuntimeError("OCP built with solver=False: attach() a solver first")
         if guess is None:
             guess = self.guess_hold(state, commands)
         t0 = time.perf_counter()

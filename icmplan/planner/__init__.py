@@ -45,7 +45,7 @@ from icmplan.planner.result import (
     Reference,
     reference,
 )
-from icmplan.planner.tracking import TRACK_FLOOR, TRACK_WEIGHTS, plan_commands
+from icmplan.planner.tracking import LOOKAHEAD, TRACK_FLOOR, TRACK_WEIGHTS, WINDOW, plan_commands
 from icmplan.platform import Platform
 from icmplan.scenario import Scenario
 
@@ -80,8 +80,8 @@ def plan(
     scenario: Scenario,
     *,
     progress: Progress | None = None,
-    window: int = 600,
-    lookahead: int = 250,
+    window: int = WINDOW,
+    lookahead: int = LOOKAHEAD,
     max_duration: float | None = None,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
@@ -92,7 +92,7 @@ def plan(
 
     ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to pose tasks;
     ``progress(done, total)`` is called as solves finish; ``cache`` (a directory) keeps the
-    built solvers of pose tasks on disk for the next run. Bad input raises
+    built solvers (pose tasks and command tracking) on disk for the next run. Bad input raises
     :class:`~icmplan.errors.InputError`; a plan that cannot be found is a result with
     ``success=False``.
     """
@@ -119,4 +119,5 @@ def plan(
         lookahead=lookahead,
         weights=weights,
         options=options,
+        cache=cache,
     )

@@ -18,27 +18,43 @@ and starts the next from the state there, warm-started from the shifted solution
 solve over thousands of nodes is slower and no better (the problem is not convex: one long
 solve lands in poorer local optima more often; see ``notes/planner.md``). The kept part of a
 window looks ``lookahead`` steps ahead; that is not the one full-horizon optimum.
+
+Build once, solve many: every window has one structure (the last, short one is padded with its
+last command), so a plan builds one solver (:func:`track_ocp`) and passes each window's data as
+parameters (commands, the wheel state where the previous window's kept part ends) and initial
+point (the previous solution shifted; IPOPT starts cold from it). With a
+:class:`~icmplan.planner.cache.SolverCache` the solver and its bounds are stored on disk, and a
+second run with the same structure builds nothing. Windows of 350 steps with 150 of lookahead
+(the defaults) were about twice as fast as 600/250 on the bench's 300 s command, with a
+tracking RMS 7 % higher (``notes/planner.md``).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from icmplan.errors import InputError
 from icmplan.kinematics import clamp_command
-from icmplan.ocp import OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.planner.cache import SolverCache, as_cache
 from icmplan.planner.check import check_plan
 from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
 from icmplan.platform import Platform
 from icmplan.runfile import count_flips
 from icmplan.state import WheelState
 
-__all__ = ["TRACK_FLOOR", "TRACK_WEIGHTS", "plan_commands"]
+__all__ = ["LOOKAHEAD", "TRACK_FLOOR", "TRACK_WEIGHTS", "WINDOW", "plan_commands", "track_ocp"]
+
+#: Default window and lookahead of long scenarios, steps (see the module docstring).
+WINDOW = 350
+LOOKAHEAD = 150
 
 #: Cost of command tracking. The OCP weights node k's error by ``track/(|t*_cmd,k|² +
 #: (floor·drive_speed)²)``; with floor 10 and track = floor² that is ``‖err‖²/drive_speed²``
@@ -50,8 +66,69 @@ TRACK_WEIGHTS = Weights(
     track=TRACK_FLOOR**2, steer_accel=1e-7, drive_accel=1e-7, steer_rate=1e-6, lateral=1e-6
 )
 
-#: IPOPT options of command tracking (offline: no time budget; cold starts).
+#: IPOPT options of command tracking (offline: no time budget; cold starts from the shifted
+#: primal point). Warm starts with the multipliers and ``mu_init`` 1e-4 halved the iterations
+#: of the easy windows but made windows at the stops land in poorer local optima (300 s bench
+#: command: RMS 0.0037 vs 0.0026 at 350/150; ``notes/planner.md``), so they are off.
 _TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+
+
+#: Number of tracking solvers built (``nlpsol`` calls) in this process: one per plan and
+#: structure, none on a cache hit (the tests count them).
+BUILDS = 0
+
+
+def track_ocp(
+    platform: Platform,
+    horizon: int,
+    weights: Weights,
+    options: Mapping[str, Any],
+    cache: SolverCache | None = None,
+) -> tuple[OCP, bool]:
+    """The tracking OCP of ``horizon`` nodes, its solver loaded from ``cache`` when an entry
+    of this structure is there (else built, and stored); and whether it was a hit.
+
+    Every window of a plan has this one structure (the last, short window is padded to it),
+    so a plan builds one solver; its data (commands, initial wheel state, warm start) are
+    parameters and the initial point. On a hit neither the ``nlpsol`` nor the symbolic OCP is
+    built: the layout comes from the stored bounds (:meth:`OCP.bounds`)."""
+    global BUILDS
+    spec = OCPSpec(
+        platform,
+        horizon=horizon,
+        weights=weights,
+        options={**_TRACK_IPOPT, **options},
+        track_floor=TRACK_FLOOR,
+    )
+    key = ""
+    if cache is not None:
+        key = SolverCache.key(
+            "track",
+            {
+                "platform": platform.to_dict(),
+                "spec": spec.to_dict(),
+                "ipopt": {**IPOPT_DEFAULTS, **spec.options},
+            },
+        )
+        t0 = time.perf_counter()
+        hit = cache.load(key)
+        if hit is not None:
+            try:
+                ocp = OCP(spec, solver=hit[0], bounds=hit[1])
+            except (
+                ValueError,
+                KeyError,
+                IndexError,
+            ):  # an entry of another structure under this key: rebuild
+                pass
+            else:
+                ocp.build_s = time.perf_counter() - t0
+                return ocp, True
+    ocp = OCP(spec)
+    BUILDS += 1
+    if cache is not None and ocp.solver is not None:
+        cache.store(key, ocp.solver, ocp.bounds())
+    return ocp, False
 
 
 def _check_inputs(
@@ -122,10 +199,11 @@ def plan_commands(
     initial_steer: Any = None,
     scenario: str = "",
     progress: Progress | None = None,
-    window: int = 600,
-    lookahead: int = 250,
+    window: int = WINDOW,
+    lookahead: int = LOOKAHEAD,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
+    cache: SolverCache | str | Path | None = None,
 ) -> PlanResult:
     """Track a whole command profile with the future known (see the module docstring). (Long
     by its documentation and the window loop, kept in one place so the state carried from one
@@ -144,6 +222,9 @@ def plan_commands(
     weights, options
         Cost weights (default :data:`TRACK_WEIGHTS`, with the OCP's ``track_floor`` =
         :data:`TRACK_FLOOR`) and IPOPT options of the :class:`~icmplan.ocp.OCPSpec`.
+    cache : SolverCache, path or None
+        Keep the built tracking solver on disk (keyed by its structure: platform, window
+        size, weights, options) for the next run; None builds it.
 
     Returns
     -------
@@ -158,15 +239,7 @@ def plan_commands(
     horizon = min(n, window)
     keep = horizon if n <= window else window - lookahead
     n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
-    ocp = OCP(
-        OCPSpec(
-            platform,
-            horizon=horizon,
-            weights=weights,
-            options={**_TRACK_IPOPT, **options},
-            track_floor=TRACK_FLOOR,
-        )
-    )
+    ocp, cached = track_ocp(platform, horizon, weights, options, as_cache(cache))
     state = WheelState.at_rest(platform, steer0)
     chunks: list[tuple[OCPResult, int]] = []
     guess: Guess | None = None
@@ -231,7 +304,9 @@ def plan_commands(
         "options": options,
     }
     totals.update(solve_time=solve_s, iterations=iters, solves=tries)
-    return _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
+    out = _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
+    out.info["cached"] = cached
+    return out
 
 
 def _track_result(
