@@ -261,8 +261,8 @@ def _parser() -> argparse.ArgumentParser:
         const=_DEFAULT_CACHE,
         default=None,
         metavar="DIR",
-        help="keep built solvers of pose tasks in DIR for the next run (without DIR: "
-        "~/.cache/icmplan; entries are tens of MB)",
+        help="keep built solvers (pose tasks and command tracking) in DIR for the next run "
+        "(without DIR: ~/.cache/icmplan; entries are tens of MB)",
     )
     plan.set_defaults(func=_cmd_plan)
 

@@ -24,9 +24,10 @@ last command), so a plan builds one solver (:func:`track_ocp`) and passes each w
 parameters (commands, the wheel state where the previous window's kept part ends) and initial
 point (the previous solution shifted; IPOPT starts cold from it). With a
 :class:`~icmplan.planner.cache.SolverCache` the solver and its bounds are stored on disk, and a
-second run with the same structure builds nothing. Windows of 350 steps with 150 of lookahead
-(the defaults) were about twice as fast as 600/250 on the bench's 300 s command, with a
-tracking RMS 7 % higher (``notes/planner.md``).
+second run with the same structure builds nothing. The defaults, windows of 600 steps with 250
+of lookahead, keep the tracking of earlier releases; 350/150 (``plan_commands(window=350,
+lookahead=150)``) was about three times as fast on the bench's 300 s command, with a tracking
+RMS 7 % higher (``notes/planner.md``).
 """
 
 from __future__ import annotations
@@ -52,9 +53,11 @@ from icmplan.state import WheelState
 
 __all__ = ["LOOKAHEAD", "TRACK_FLOOR", "TRACK_WEIGHTS", "WINDOW", "plan_commands", "track_ocp"]
 
-#: Default window and lookahead of long scenarios, steps (see the module docstring).
-WINDOW = 350
-LOOKAHEAD = 150
+#: Default window and lookahead of long scenarios, steps (see the module docstring). 350/150
+#: solves a 300 s command 3.2x faster but tracks it 7 % worse (notes/planner.md), and the
+#: default keeps the tracking: 600/250.
+WINDOW = 600
+LOOKAHEAD = 250
 
 #: Cost of command tracking. The OCP weights node k's error by ``track/(|t*_cmd,k|² +
 #: (floor·drive_speed)²)``; with floor 10 and track = floor² that is ``‖err‖²/drive_speed²``
