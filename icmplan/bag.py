@@ -59,7 +59,7 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from icmplan.errors import InputError
-from icmplan.fileio import atomic_write
+from icmplan.fileio import atomic_write, json_default
 
 if TYPE_CHECKING:
     from icmplan.platform import Platform
@@ -357,20 +357,6 @@ class _Messages:
         return self.ts.types[typename](**{**defaults, **fields})
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    if isinstance(o, Path):
-        return str(o)
-    return repr(o)
-
-
 def _stamp_ns(stamp: float) -> int:
     if isinstance(stamp, bool) or not isinstance(stamp, int | float) or not math.isfinite(stamp):
         raise InputError(f"--stamp must be a time in seconds, got {stamp!r}")
@@ -463,7 +449,7 @@ def run_mcap_writer(
             "stamp_ns": t0,
             "meta": run.meta,
         },
-        default=_json_default,
+        default=json_default,
         allow_nan=True,
     )
     steer_names, drive_names = plat.joint_names

@@ -14,11 +14,20 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
+
+import numpy as np
 
 from icmplan.errors import InputError, deferred_interrupts
 
-__all__ = ["apply_umask", "atomic_write", "atomic_write_many", "atomic_write_text", "probe_folder"]
+__all__ = [
+    "apply_umask",
+    "atomic_write",
+    "atomic_write_many",
+    "atomic_write_text",
+    "json_default",
+    "probe_folder",
+]
 
 
 def _umask() -> int:
@@ -145,3 +154,21 @@ def atomic_write_text(path: str | Path, text: str, what: str = "output") -> Path
         f.write(data)
 
     return atomic_write(path, write, what)
+
+
+def json_default(o: Any) -> Any:
+    """``json.dumps(default=...)`` for what icmplan writes: numpy arrays and scalars, paths,
+    sets (sorted); anything else as its repr."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, set | frozenset):
+        return sorted(o)
+    return repr(o)

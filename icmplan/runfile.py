@@ -21,7 +21,7 @@ import numpy as np
 
 from icmplan.checks import VIOLATION_RTOL, over_limit
 from icmplan.errors import InputError
-from icmplan.fileio import atomic_write_many, probe_folder
+from icmplan.fileio import atomic_write_many, json_default, probe_folder
 
 __all__ = [
     "ARRAY_KEYS",
@@ -237,24 +237,8 @@ class Run:
         return write
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    if isinstance(o, Path):
-        return str(o)
-    if isinstance(o, set | frozenset):
-        return sorted(o)
-    return repr(o)
-
-
 def _dumps(obj: Any, indent: int | None = None) -> str:
-    return json.dumps(obj, default=_json_default, indent=indent, allow_nan=True)
+    return json.dumps(obj, default=json_default, indent=indent, allow_nan=True)
 
 
 def check_writable(path: str | Path) -> Path:
@@ -447,7 +431,7 @@ def write_summary_json(summary: Mapping[str, Any], path: str | Path) -> None:
 def summary_writer(summary: Mapping[str, Any]) -> Callable[[IO[bytes]], None]:
     """A function writing the summary as strict JSON (RFC 8259: a non-finite number is
     written as ``null``) to an open binary file, for :func:`write_atomically`."""
-    text = json.dumps(_finite_json(dict(summary)), default=_json_default, indent=2, allow_nan=False)
+    text = json.dumps(_finite_json(dict(summary)), default=json_default, indent=2, allow_nan=False)
     data = (text + "\n").encode("utf-8")
 
     def write(f: IO[bytes]) -> None:
