@@ -145,13 +145,6 @@ def _check_out_dir(out_dir: Path, names: Sequence[str]) -> None:
     if not base.is_dir():
         raise InputError(f"{out_dir}: cannot write results: '{base}' is not a directory")
     probe_folder(base, out_dir, "results")
-    if out_dir.is_dir():
-        for name in names:
-            target = out_dir / name
-            if target.is_dir():
-                raise InputError(f"{target}: cannot write results: is a directory")
-            if target.exists() and not os.access(target, os.W_OK):
-                raise InputError(f"{target}: cannot write results: permission denied")
 
 
 def _make_dir(out_dir: Path) -> None:
