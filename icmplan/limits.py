@@ -85,7 +85,8 @@ def clip_setpoints(
         The wheels' current steering accelerations, rad/s². When given, the jerk limits hold
         too: the steering acceleration stays within ``steer_accel ± steer_jerk·dt`` and the
         drive acceleration within ``state.speed_rate ± drive_jerk·dt`` (where that misses the
-        acceleration limit, the acceleration limit wins).
+        acceleration limit, the acceleration limit wins; where it leaves no setpoint within the
+        motor bound, the jerk bound gives way for that wheel).
 
     Returns
     -------
@@ -104,37 +105,52 @@ def clip_setpoints(
     rate = np.where(np.isfinite(rate), rate, 0.0)
     v = np.where(np.isfinite(v), v, 0.0)
 
-    jerky = steer_accel is not None
-    r_lo, r_hi = _accel_window(
-        r0, steer_accel, dt, lim.steer_accel * f, lim.steer_jerk * f, lim.steer_rate * f
-    )
-    v_lo, v_hi = _accel_window(
-        v0,
-        state.speed_rate if jerky else None,
-        dt,
-        lim.drive_accel * f,
-        lim.drive_jerk * f,
-        lim.drive_speed * f,
-    )
     vmax = lim.drive_speed * f
     rr = platform.radii * platform.comp_factors  # m per steering rad, contact-point equivalent
-    # The rates c for which some speed in [v_lo, v_hi] keeps |v + rr·c| ≤ vmax:
-    # rr·c ∈ [−vmax − v_hi, vmax − v_lo].
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = (-vmax - v_hi) / rr
-        b = (vmax - v_lo) / rr
-    c_lo = np.where(rr > 0.0, a, np.where(rr < 0.0, b, -np.inf))
-    c_hi = np.where(rr > 0.0, b, np.where(rr < 0.0, a, np.inf))
-    # Intersect with the rate window; where they miss (an infeasible state), the window's end
-    # nearest the coupled interval.
-    lo = np.clip(c_lo, r_lo, r_hi)
-    hi = np.clip(c_hi, r_lo, r_hi)
-    rate = np.clip(rate, lo, hi)
-    comp = rr * rate
-    sv_lo = np.clip(-vmax - comp, v_lo, v_hi)
-    sv_hi = np.clip(vmax - comp, v_lo, v_hi)
-    new_speed = np.clip(v, sv_lo, sv_hi)
-    new_steer = np.where(rate == (s - s0) / dt, s, s0 + rate * dt)
+
+    def clip(jerky: bool) -> tuple[np.ndarray, np.ndarray]:
+        r_lo, r_hi = _accel_window(
+            r0,
+            steer_accel if jerky else None,
+            dt,
+            lim.steer_accel * f,
+            lim.steer_jerk * f,
+            lim.steer_rate * f,
+        )
+        v_lo, v_hi = _accel_window(
+            v0,
+            state.speed_rate if jerky else None,
+            dt,
+            lim.drive_accel * f,
+            lim.drive_jerk * f,
+            lim.drive_speed * f,
+        )
+        # The rates c for which some speed in [v_lo, v_hi] keeps |v + rr·c| ≤ vmax:
+        # rr·c ∈ [−vmax − v_hi, vmax − v_lo].
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (-vmax - v_hi) / rr
+            b = (vmax - v_lo) / rr
+        c_lo = np.where(rr > 0.0, a, np.where(rr < 0.0, b, -np.inf))
+        c_hi = np.where(rr > 0.0, b, np.where(rr < 0.0, a, np.inf))
+        # Intersect with the rate window; where they miss (an infeasible state), the window's
+        # end nearest the coupled interval.
+        lo = np.clip(c_lo, r_lo, r_hi)
+        hi = np.clip(c_hi, r_lo, r_hi)
+        r = np.clip(rate, lo, hi)
+        comp = rr * r
+        sv_lo = np.clip(-vmax - comp, v_lo, v_hi)
+        sv_hi = np.clip(vmax - comp, v_lo, v_hi)
+        return r, np.clip(v, sv_lo, sv_hi)
+
+    new_rate, new_speed = clip(steer_accel is not None)
+    if steer_accel is not None:
+        # Where the jerk windows leave no rate and speed within the motor bound (a wheel
+        # that must brake its steering faster than the jerk allows), the hard limits win.
+        over = np.abs(new_speed + rr * new_rate) > vmax * (1.0 + 1e-12)
+        if np.any(over):
+            r2, v2 = clip(False)
+            new_rate, new_speed = np.where(over, r2, new_rate), np.where(over, v2, new_speed)
+    new_steer = np.where(new_rate == (s - s0) / dt, s, s0 + new_rate * dt)
     return new_steer, new_speed
 
 
