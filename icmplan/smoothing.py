@@ -84,9 +84,17 @@ clipped state).
 The measured ``state`` is used by ``reset`` only: the wheel modules execute a feasible stream
 exactly, so the smoother's own output is the state Ruckig needs.
 
-In closed loop a controller that plans from the measured state without knowing the jerk limits
-sees wheels that lag its plan by about one jerk ramp (the MPC bounds rates and accelerations,
-not jerk); a jerk bound in its problem would let its setpoints pass unchanged.
+Setpoints within the limits
+---------------------------
+A setpoint whose finite differences from the previous outputs are within every limit
+(steering rate, acceleration and jerk; drive speed with the motor bound, acceleration and
+jerk -- the differences the wheel modules execute and the run file checks) is passed on
+unchanged (``SmoothingSettings.pass_within``, counted as ``stats.passed``). Ruckig's
+continuous-time plan would reshape such a stream wherever its samples need more jerk between
+them than their differences show, the controller would replan from the lagging wheels, and
+the loop would chatter; a controller that plans within the jerk limits itself (the MPC) thus
+reaches its wheels as planned. Ruckig takes over from the parabola through the last outputs
+(:meth:`RuckigSmoother._pass`) at the first setpoint beyond a limit.
 """
 
 from __future__ import annotations
@@ -181,6 +189,10 @@ class SmoothingSettings:
     rest_plan : bool
         When the one-period plan does not land on the raw setpoint, also try the plan towards
         the raw angles at rest and keep the nearer next state (default True).
+    pass_within : bool
+        Pass a setpoint on unchanged when its finite differences from the previous output are
+        within every limit (default True; see "Setpoints within the limits" in the module
+        docstring). False gives every setpoint to Ruckig.
     """
 
     synchronize: Synchronize = "time"
@@ -188,6 +200,7 @@ class SmoothingSettings:
     icm: IcmSource = "controller"
     estimate: Estimate = "cubic"
     rest_plan: bool = True
+    pass_within: bool = True
 
     def __post_init__(self) -> None:
         if self.synchronize not in _SYNC:
@@ -200,8 +213,9 @@ class SmoothingSettings:
             raise ValueError(f"icm must be 'controller' or 'estimate', got {self.icm!r}")
         if self.estimate not in ("cubic", "quadratic"):
             raise ValueError(f"estimate must be 'cubic' or 'quadratic', got {self.estimate!r}")
-        if not isinstance(self.rest_plan, bool):
-            raise ValueError(f"rest_plan must be True or False, got {self.rest_plan!r}")
+        for name in ("rest_plan", "pass_within"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -226,6 +240,9 @@ class SmoothingStats:
         Ruckig's last result (``"Working"``, ``"Finished"``) or ``"fallback"``.
     last_error : str
         Message of the last Ruckig failure ("" if none).
+    passed : int
+        Steps whose setpoint was within every limit and passed on unchanged
+        (``SmoothingSettings.pass_within``).
     clipped : int
         Steps whose output the final clip (:func:`icmplan.limits.clip_setpoints`) changed:
         the drive-motor bound with its compensation, which Ruckig does not know, or an output
@@ -244,6 +261,7 @@ class SmoothingStats:
     hold_steps: int = 0
     last_result: str = ""
     last_error: str = ""
+    passed: int = 0
     clipped: int = 0
     step_ms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     step_ms_mean: float = 0.0
@@ -254,7 +272,8 @@ class SmoothingStats:
         return (
             f"SmoothingStats(steps={self.steps}, replans={self.replans}, "
             f"ruckig_errors={self.ruckig_errors}, unsynchronized={self.unsynchronized}, "
-            f"fallbacks={self.fallbacks}, hold_steps={self.hold_steps}, clipped={self.clipped}, "
+            f"fallbacks={self.fallbacks}, hold_steps={self.hold_steps}, passed={self.passed}, "
+            f"clipped={self.clipped}, "
             f"last_result={self.last_result!r}, step_ms_median={med:.4f})"
         )
 
@@ -484,6 +503,7 @@ class RuckigSmoother:
             hold_steps=self._holds,
             last_result=self._last_result,
             last_error=self._last_error,
+            passed=self._passed,
             clipped=self._clipped,
             step_ms=self._step_ms_window(),
             step_ms_mean=self._ms_sum / self._steps if self._steps else 0.0,
@@ -529,6 +549,8 @@ class RuckigSmoother:
         self._out_steer = np.array(steer)
         self._out_rate = np.array(v[:w])
         self._out_speed = np.array(v[w:])
+        self._out_accel = np.zeros(w)  # finite differences of the outputs (pass_within)
+        self._out_dspeed = np.array(a[w:])
         dt = self._dt
         self._raw_steer = [
             [s - j * r * dt for s, r in zip(steer, v[:w], strict=True)] for j in (2, 1, 0)
@@ -577,7 +599,12 @@ class RuckigSmoother:
                 max(abs(a - b) for a, b in zip(steer, last, strict=True)) / self._dt,
                 max(map(abs, speed)),
             )
-            result, duration, replan = self._advance(*self._targets(steer, speed))
+            if self.settings_.pass_within and self._within(steer, speed):
+                self._pass(steer, speed)
+                result, duration = "passed", 0.0
+            else:
+                result, duration, replan = self._advance(*self._targets(steer, speed))
+                self._no_overshoot(speed)
             rs, rv = self._raw_steer, self._raw_speed
             self._raw_steer = [rs[1], rs[2], steer]
             self._raw_speed = [rv[1], rv[2], speed]
@@ -653,7 +680,7 @@ class RuckigSmoother:
         self._last_result = ""
         self._last_error = ""
         self._ms_sum = self._ms_max = 0.0
-        self._clipped = 0
+        self._clipped = self._passed = 0
         self._was_holding = False
 
     def _final_clip(self, steer: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -680,9 +707,76 @@ class RuckigSmoother:
                 for i in range(w)
             ]
             self._set_state(p, v, a)
-        self._out_rate = (cs - self._out_steer) / dt
+        rate = (cs - self._out_steer) / dt
+        self._out_accel = (rate - self._out_rate) / dt
+        self._out_dspeed = (cv - self._out_speed) / dt
+        self._out_rate = rate
         self._out_steer, self._out_speed = cs, cv
         return cs.copy(), cv.copy()
+
+    def _no_overshoot(self, speed: list[float]) -> None:
+        """Keep each drive between its previous output and the controller's speed, as far
+        as its jerk allows. Synchronised with a steering that is out of reach, a drive plan
+        lasts longer than a period and, aiming at the target's rate at its end, passes the
+        target on the way (hypothesis found 5.2 mm/s for 2.1 mm/s asked)."""
+        w, dt = self._w, self._dt
+        _, ad, jd = self._limits[1]
+        for i in range(w):
+            prev, target, v = float(self._out_speed[i]), speed[i], self._v[w + i]
+            lo, hi = min(prev, target), max(prev, target)
+            if lo <= v <= hi:
+                continue
+            a0 = float(self._out_dspeed[i])
+            j_lo = prev + min(max(a0 - jd * dt, -ad), ad) * dt
+            j_hi = prev + min(max(a0 + jd * dt, -ad), ad) * dt
+            new = min(max(min(max(v, lo), hi), j_lo), j_hi)
+            if new == v:
+                continue
+            vs, as_, js = self._vmax[w], self._amax[w], self._jmax[w]
+            acc = _consistent_accel(new, _clip((new - prev) / dt, as_), vs, js)
+            self._v[w + i], self._a[w + i] = _clip(new, vs), acc
+        self._set_state(self._p, self._v, self._a)
+
+    def _within(self, steer: list[float], speed: list[float]) -> bool:
+        """The setpoint's finite differences from the previous outputs -- steering rate,
+        acceleration and jerk, drive acceleration and jerk, exactly as the wheel modules and
+        the run file take them -- and its speeds (with the motor bound) within the
+        platform's limits."""
+        dt, tol = self._dt, 1.0 + _RTOL
+        (vs, as_, js), (vd, ad, jd) = self._limits
+        s, v = np.asarray(steer), np.asarray(speed)
+        rate = (s - self._out_steer) / dt
+        acc = (rate - self._out_rate) / dt
+        dv = (v - self._out_speed) / dt
+        motor = np.abs(v + np.asarray(self._rr) * rate)
+        return bool(
+            np.all(np.abs(rate) <= vs * tol)
+            and np.all(np.abs(acc) <= as_ * tol)
+            and np.all(np.abs(acc - self._out_accel) <= js * dt * tol)
+            and np.all(np.abs(v) <= vd * tol)
+            and np.all(motor <= vd * tol)
+            and np.all(np.abs(dv) <= ad * tol)
+            and np.all(np.abs(dv - self._out_dspeed) <= jd * dt * tol)
+        )
+
+    def _pass(self, steer: list[float], speed: list[float]) -> None:
+        """Ruckig's state at a setpoint passed on: the angle, and the rate and acceleration at
+        this sample of the parabola through the last three outputs (for the speeds: the line
+        through the last two), so that a plan from here continues a trajectory with
+        continuous acceleration through the samples and its finite differences keep to the
+        limits."""
+        w, dt = self._w, self._dt
+        self._passed += 1
+        rate = (np.asarray(steer) - self._out_steer) / dt
+        acc = (rate - self._out_rate) / dt
+        dv = (np.asarray(speed) - self._out_speed) / dt
+        vs, as_, js = self._vmax[0], self._amax[0], self._jmax[0]
+        vd, ad, jd = self._vmax[w], self._amax[w], self._jmax[w]
+        vel = [_clip(float(r + 0.5 * dt * a), vs) for r, a in zip(rate, acc, strict=True)]
+        vel += [_clip(x, vd) for x in speed]
+        accel = [_consistent_accel(vel[i], _clip(float(acc[i]), as_), vs, js) for i in range(w)]
+        accel += [_consistent_accel(vel[w + i], _clip(float(dv[i]), ad), vd, jd) for i in range(w)]
+        self._set_state(list(steer) + self._p[w:], vel, accel)
 
     def _set_state(self, p: list[float], v: list[float], a: list[float]) -> None:
         self._p, self._v, self._a = p, v, a

@@ -308,13 +308,22 @@ def test_item2_property_smoother_never_asks_for_a_speed(seed: int, exps: list[fl
     v = np.array(out_v)
     asked = np.maximum.accumulate(np.max(np.abs(raw.wheel_speed), axis=1))
     # A jerk-limited drive overshoots its target by a²/(2·jerk) at most, a its acceleration;
-    # aiming at the raw stream's rate (its extrapolation) and synchronised with the steering it
-    # may also lead the stream by up to one of the controller's own steps.
+    # aiming at the raw stream's rate (its extrapolation: the cubic through the last four raw
+    # speeds, whose slope can exceed the last step) and synchronised with the steering it may
+    # also lead the stream by that rate times one period.
     acc = np.abs(np.diff(np.vstack([np.zeros((1, w)), v]), axis=0)) / p.dt
     overshoot = np.maximum.accumulate(np.max(acc, axis=1)) ** 2 / (2 * dj)
-    raw_v = np.vstack([np.zeros((1, w)), raw.wheel_speed])
-    lead = np.maximum.accumulate(np.max(np.abs(np.diff(raw_v, axis=0)), axis=1))
-    assert np.all(np.max(np.abs(v), axis=1) <= asked * (1 + 1e-9) + overshoot + lead + 1e-12)
+    raw_v = np.vstack([np.zeros((3, w)), raw.wheel_speed])
+    d = np.diff(raw_v, axis=0)
+    slope = np.maximum(np.abs(d[2:]), np.abs(11 * d[2:] - 7 * d[1:-1] + 2 * d[:-2]) / 6)
+    lead = np.maximum.accumulate(np.max(slope, axis=1))
+    # The drive motor's bound |v + rr·rate| ≤ drive_speed forces a speed of at least
+    # |rr·rate| − drive_speed where the steering turns fast (the controller may not know it).
+    rr = p.radii * p.comp_factors
+    out_rate = np.diff(np.vstack([np.zeros((1, w)), np.array(out_s)]), axis=0) / p.dt
+    forced = np.max(np.abs(rr * out_rate), axis=1) - dv
+    bound = np.maximum(asked * (1 + 1e-9) + overshoot + lead, forced * (1 + 1e-9)) + 1e-12
+    assert np.all(np.max(np.abs(v), axis=1) <= bound)
     # Where the limits are 100× what the raw stream needs (from rest), it passes unchanged.
     s = np.vstack([np.zeros((3, w)), raw.steer])
     vv = np.vstack([np.zeros((2, w)), raw.wheel_speed])

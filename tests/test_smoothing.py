@@ -407,7 +407,8 @@ def test_injected_ruckig_errors_fall_back_to_our_own_step(mode: str) -> None:
     steer[10:] = 0.8
     speed = np.zeros((n, 4))
     speed[10:] = 0.5
-    sm = RuckigSmoother(COB)
+    # Every setpoint through Ruckig (at rest they are within the limits and would pass on).
+    sm = RuckigSmoother(COB, SmoothingSettings(pass_within=False))
     state = WheelState.at_rest(COB)
     sm.reset(state)
     fake = FailingRuckig(mode)
