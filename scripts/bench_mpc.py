@@ -36,16 +36,17 @@ SCENARIOS = (("slalom.toml", 0, 100), ("step90.toml", 100, 200), ("fig10.toml", 
 #: The MPC's cost weights (``MPCSettings``), used by every option and by do-mpc.
 MPC_WEIGHTS = MPCSettings().ocp_spec(Platform.care_o_bot_3()).weights
 #: Solver options measured: label -> OCPSpec keywords. ``ipopt`` is the MPC's default (the
-#: barrier parameter held at 1e-4, ``MPCSettings.barrier``); ``ipopt-exact`` drives it to zero.
+#: barrier parameter held at 1e-4, ``MPCSettings.barrier``, and the jerk rows);
+#: ``ipopt-exact`` drives the barrier to zero; the others plan without jerk rows.
 OPTIONS: dict[str, dict[str, Any]] = {
-    "ipopt": {"solver": "ipopt", "options": ipopt_receding()},
-    # The MPC's default since the fifth session: jerk rows at 0.25 of the limits.
-    "ipopt+jerk": {
+    # The MPC's default: jerk rows at the full limits (MPCSettings.jerk, jerk_margin).
+    "ipopt": {
         "solver": "ipopt",
         "options": ipopt_receding(),
         "jerk": True,
         "jerk_scale": MPCSettings().jerk_margin,
     },
+    "ipopt-nojerk": {"solver": "ipopt", "options": ipopt_receding()},
     "ipopt+jit": {"solver": "ipopt", "options": ipopt_receding(), "jit": True},
     "ipopt-exact": {"solver": "ipopt"},
     "fatrop": {"solver": "fatrop"},

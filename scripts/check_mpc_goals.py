@@ -32,6 +32,7 @@ import numpy as np
 
 from icmplan import Platform
 from icmplan.controllers import make_controller
+from icmplan.controllers.mpc import MPCSettings
 from icmplan.runfile import Run, summarize
 from icmplan.scenario import Scenario, load_scenario
 from icmplan.sim import simulate
@@ -233,11 +234,11 @@ def main(argv: list[str] | None = None) -> int:
             for label, settings, smooth in (
                 ("default, smoothed", {}, True),
                 ("default, unsmoothed", {}, False),
-                ("jerk rows, unsmoothed", {"jerk": True}, False),
+                ("no jerk rows, unsmoothed", {"jerk": False}, False),
             ):
                 r = run_one(p, sc, "mpc", {**extra, **settings}, smooth=smooth, preview=False)
                 t = settle_time(r["_run"], cmd, k0, 0.01 * v)
-                jerk = bool({**extra, **settings}.get("jerk", False))
+                jerk = bool({**extra, **settings}.get("jerk", MPCSettings().jerk))
                 # smoothed runs are jerk-limited by Ruckig whatever the MPC plans
                 bound = b_jerk if (jerk or smooth) else b_acc
                 print(f"  {label:26s} settles in {t:.3f} s = {t / bound:.2f}x its bound")

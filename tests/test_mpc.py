@@ -205,7 +205,8 @@ def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) ->
     assert not MPCSettings().preview  # SPEC §6: no look into the future by default
     spec = MPCSettings().ocp_spec(cob, 0.0185)
     assert spec.options["max_wall_time"] == 0.0185  # the budget is a deadline
-    assert not spec.jerk and MPCSettings(jerk=True).ocp_spec(cob).jerk
+    assert spec.jerk and not MPCSettings(jerk=False).ocp_spec(cob).jerk  # jerk rows by default
+    assert not MPCSettings(solver="rti").ocp_spec(cob).jerk  # IPOPT only
     assert not MPCSettings(solver="rti", jerk=True).ocp_spec(cob).jerk
 
 

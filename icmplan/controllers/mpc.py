@@ -9,14 +9,25 @@ shifted plan is a centred start: :func:`icmplan.ocp.ipopt_receding`). It sends t
 node: steering angles and speeds that agree on one ICM and respect the steering-rate,
 steering-acceleration, drive-speed (with the compensation term) and drive-acceleration limits.
 
-When the solver reports failure or infeasibility, or the step overruns its time budget, that
-step uses the paper's PID output (:class:`~icmplan.controllers.pid.PIDController`) with its
-setpoints clipped to the limits relative to the measured state, and is marked
-``Mode.FALLBACK``. The next step tries the optimiser again from the current state,
-warm-started from the late (or, for the real-time iteration, the rejected) solution with its
-multipliers, and with the OCP's coordination slacks open, since the clipped PID setpoints may
-agree on no ICM. After every optimiser step the PID's output is re-seeded with the ICM sent
-(``sync``), so a fallback continues without a bump.
+With IPOPT the OCP bounds the steering and drive jerk too (``MPCSettings.jerk``), so the
+setpoints are within every limit the Ruckig smoother knows and pass it unchanged.
+
+When the solver reports failure or infeasibility, or the step reaches its time budget (the
+solve runs in a thread the step stops waiting for at the deadline, ``MPCSettings.deadline``),
+that step is marked ``Mode.FALLBACK`` and sends
+
+* the last plan's next node, when the wheels executed the setpoints sent since that plan and
+  the node is within the limits from the measured state: coordinated and jerk-limited like
+  every node of the plan, so the wheels stay on one ICM and the next solve starts from a
+  coordinated state (``info["fallback"] = "plan"``);
+* otherwise the paper's PID output (:class:`~icmplan.controllers.pid.PIDController`) with its
+  setpoints clipped to the limits relative to the measured state (``"pid"``). The next solves
+  then open the OCP's coordination slacks, since the clipped PID setpoints may agree on no ICM.
+
+The next step tries the optimiser again from the current state, warm-started from the late (or,
+for the real-time iteration, the rejected) solution with its multipliers. After every optimiser
+step the PID's output is re-seeded with the ICM sent (``sync``), so a PID fallback continues
+without a bump.
 
 A deadband with hysteresis holds the wheels at a command that is only noise around zero: a
 command whose scaled twist is below ``deadband`` is treated as zero until it exceeds
@@ -25,9 +36,14 @@ command whose scaled twist is below ``deadband`` is treated as zero until it exc
 
 from __future__ import annotations
 
+import contextlib
 import math
+import queue
+import threading
 import time
+import weakref
 from collections.abc import Mapping
+from concurrent.futures import Future, wait
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -35,6 +51,7 @@ import numpy as np
 
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
+from icmplan.kinematics import wheel_direction, wheel_setpoints
 from icmplan.limits import clip_setpoints
 from icmplan.ocp import (
     OCP,
@@ -76,9 +93,62 @@ _CHECK_RTOL = 1e-7
 _COORD_TOL = 1e-9
 #: SQP steps of a real-time-iteration solve that starts off its plan.
 _RTI_RECOVERY = 4
-#: Time a step needs outside the solver's own clock (parameters, checks, the fallback PID), ms:
-#: IPOPT's wall-time limit is the budget minus this, so the step returns within the budget.
-_STEP_OVERHEAD_MS = 1.5
+#: IPOPT's own time limit as a share of the budget: it looks at the clock once per iteration,
+#: so the rest of the budget is left for the iteration it is in (1.5-5 ms at N = 20) and the
+#: step's checks; a solve stopped there is used if its first node is coordinated (_node).
+_IPOPT_TIME_SHARE = 0.65
+#: Time kept for the fallback when the step waits for its solve in the solve thread, ms: the
+#: PID step and the clip (well under 0.5 ms).
+_FALLBACK_RESERVE_MS = 1.0
+#: The wheels are taken to have executed the last setpoint when they are within this of it
+#: (rad, m/s); then the last plan's next node is a feasible, coordinated fallback.
+_ON_PLAN_TOL = 1e-9
+#: A plan node whose angles (rad) and speeds (m/s) are within this of its ICM's is put on it
+#: exactly (MPCController._node); further, it is not coordinated.
+_PROJECT_TOL = 1e-5
+#: Up to this (rad, m/s) from its ICM, the first node of a solve stopped at its time limit
+#: leaves the next solve hard (MPCController._near_iterate).
+_NEAR_TOL = 1e-3
+
+
+@dataclass
+class _Plan:
+    """The nodes of the last solved plan, and the index of the next node not yet sent."""
+
+    steer: np.ndarray
+    speed: np.ndarray
+    rho: np.ndarray
+    direction: np.ndarray
+    icm: np.ndarray
+    next: int = 1
+
+
+class _SolveThread:
+    """A daemon thread that runs the MPC's solves, so that a step stops waiting at its
+    deadline: a CasADi call cannot be interrupted, and IPOPT looks at its time limit once per
+    iteration only (one iteration of a large platform takes longer than a period). CasADi
+    releases the GIL while it solves. One solve at a time: the OCP's buffers are its own."""
+
+    def __init__(self) -> None:
+        self._jobs: queue.SimpleQueue[tuple[Any, Future[Any]] | None] = queue.SimpleQueue()
+        threading.Thread(target=self._run, name="icmplan-mpc-solve", daemon=True).start()
+
+    def _run(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            fn, fut = job
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(fn())
+                except BaseException as exc:  # handed to the waiting step
+                    fut.set_exception(exc)
+
+    def submit(self, fn: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        self._jobs.put((fn, fut))
+        return fut
+
+    def close(self) -> None:
+        self._jobs.put(None)
 
 
 def _bad(what: str) -> InputError:
@@ -137,6 +207,12 @@ class MPCSettings:
         What the budget is measured in: wall time (a robot's deadline) or the CPU time of the
         thread running the step (``time.thread_time``), which parallel runs on a loaded machine
         do not inflate (``icmplan sweep`` uses it). ``solve_ms`` stays wall time either way.
+    deadline : bool
+        With the wall clock: solve in a separate thread and stop waiting at the budget (less
+        ``_FALLBACK_RESERVE_MS``), so that every step returns within it even when one solver
+        iteration takes longer; the late solve finishes in the background and warm-starts a
+        later step, and no new solve starts before it has (those steps fall back). False
+        solves in the calling thread (the budget then bounds IPOPT's iterations only).
     jit : bool
         Compile the NLP functions with the C compiler (needs gcc; see :class:`OCPSpec`).
     preview : bool
@@ -151,20 +227,15 @@ class MPCSettings:
         Cost weights (:class:`icmplan.ocp.Weights`); a dict gives fields over
         :data:`MPC_WEIGHTS`.
     jerk : bool
-        Bound the steering and drive jerk in the OCP (``OCPSpec.jerk``), so that the setpoints
-        satisfy every limit the Ruckig smoother enforces. IPOPT only: with the accelerations
-        as stage states (HPIPM's structure) an RTI step took 14 ms instead of 0.5 ms, so
-        ``rti``, ``sqpmethod`` and ``fatrop`` plan without jerk rows (Ruckig then shapes them).
-        Off by default: with the rows, IPOPT's solves do not fit the 20 ms budget (slalom,
-        smoothed, load 2: fallback on 99.6 % of steps against 0 % without; the soft recovery
-        solves with jerk rows take hundreds of ms), and the smoother still reshapes the
-        setpoints wherever a command changes (notes/mpc.md, fifth session).
+        Bound the steering and drive jerk in the OCP (``OCPSpec.jerk``, from the wheels'
+        measured accelerations), so that the setpoints satisfy every limit the Ruckig smoother
+        enforces and it passes them on unchanged (``SmoothingSettings.pass_within``). IPOPT
+        only: ``rti``, ``sqpmethod`` and ``fatrop`` plan without jerk rows (with the
+        accelerations as stage states, HPIPM's structure, an RTI step took 28 times longer),
+        and Ruckig then shapes their setpoints. False gives the OCP without jerk rows.
     jerk_margin : float
         Fraction of the jerk limits the OCP plans with (``OCPSpec.jerk_scale``; the limits
-        themselves are checked and clipped). Ruckig interpolates the setpoints in continuous
-        time and needs more jerk between samples than their differences show: on slalom at
-        Care-O-bot's limits it moved 93 % of setpoints planned at 1.0 and 0.5 of the limits,
-        7 % at 0.4, 0.7 % at 0.33 and 0.1 % at 0.25 (notes/mpc.md, fifth session).
+        themselves are checked and clipped). 1 by default; below 1 only leaves a margin.
     lateral_accel : float or None
         Hard bound on ``|v·steer_rate|``, m/s² (None: cost term only).
     terminal : "none" | "steer_stop" | "rest"
@@ -193,8 +264,9 @@ class MPCSettings:
     predict: Prediction = "hold"
     predict_tau: float = 0.1
     weights: Weights = MPC_WEIGHTS
-    jerk: bool = False
-    jerk_margin: float = 0.25
+    deadline: bool = True
+    jerk: bool = True
+    jerk_margin: float = 1.0
     lateral_accel: float | None = None
     terminal: Terminal = "none"
     parametrisation: Parametrisation = "unit"
@@ -226,7 +298,7 @@ class MPCSettings:
             raise _bad(f"jerk_margin must be at most 1, got {self.jerk_margin!r}")
         _number("deadband", self.deadband)
         _number("deadband_exit", self.deadband_exit)
-        for name in ("jit", "preview", "jerk"):
+        for name in ("jit", "preview", "jerk", "deadline"):
             if not isinstance(getattr(self, name), bool):
                 raise _bad(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.predict not in _PREDICTIONS:
@@ -290,9 +362,8 @@ class MPCController:
         self.config = settings or MPCSettings()
         budget = self.config.budget_ms
         self.budget_ms = platform.dt * 1e3 if budget is None else float(budget)
-        # A hard deadline: IPOPT stops at its wall-time limit, the budget less the step's own
-        # overhead; its iterate then falls back for this step but warm-starts the next.
-        deadline = max(self.budget_ms - _STEP_OVERHEAD_MS, 0.5 * self.budget_ms) * 1e-3
+        # IPOPT stops at its own time limit, well before the step's deadline (_run_solve).
+        deadline = _IPOPT_TIME_SHARE * self.budget_ms * 1e-3
         try:
             self.ocp = OCP(self.config.ocp_spec(platform, deadline))
         except RuntimeError as exc:  # CasADi/IPOPT reject an option (one line for the user)
@@ -303,6 +374,9 @@ class MPCController:
             self.pid = PIDController(platform, PIDSettings(**self.config.pid))
         except TypeError as exc:
             raise InputError(f"controller 'mpc': bad pid settings: {exc}") from None
+        self._thread: _SolveThread | None = None
+        self._late: tuple[Future[OCPResult], int] | None = None
+        self._returned = 0.0  # perf_counter when the last step returned
         self._clear()
         self._warm_up()
 
@@ -326,11 +400,22 @@ class MPCController:
         self._last_rate: np.ndarray | None = None
         self._last_cmd: np.ndarray | None = None
         self._cmd_rate = np.zeros(3)
+        self._plan: _Plan | None = None
+        self._sent: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ interface
     def reset(self, state: WheelState) -> None:
+        """Start a run from ``state``; the first solve is soft unless the wheels stand still
+        at angles that agree on an ICM."""
+        if self._late is not None:  # a late solve of the last run: let it end, forget it
+            with contextlib.suppress(Exception):
+                self._late[0].result()
+            self._late = None
         self.pid.reset(state)
         self._clear()
+        _, disagreement = wheel_direction(self.platform, state.steer)
+        still = not np.any(np.asarray(state.speed)) and not np.any(np.asarray(state.steer_rate))
+        self._soft = not (still and disagreement <= _COORD_TOL)
         self._last_rate = np.asarray(state.steer_rate, float).copy()
 
     def _measured_accel(self, state: WheelState) -> np.ndarray:
@@ -346,69 +431,79 @@ class MPCController:
     def step(
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
+        self._collect_late()
+        sp = self._step(t, command, state, preview)
+        self._returned = time.perf_counter()
+        return sp
+
+    def _step(
+        self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None
+    ) -> Setpoint:
         t0 = time.perf_counter()
-        c0 = time.thread_time() if self.config.budget_clock == "cpu" else t0
+        cpu = self.config.budget_clock == "cpu"
+        c0 = time.thread_time() if cpu else t0
         n = self.config.horizon
         acc = self._measured_accel(state)
         cmds = self._commands(command, preview, n)
-        guess = self._warm_start(state, cmds)
-        # After a fallback (or from an unknown initial state) the wheels may agree on no ICM:
-        # let the OCP restore coordination through its penalised slacks instead of being
-        # infeasible (OCPSpec.slip_penalty).
-        # A real-time iteration off its plan (after a fallback, or cold) needs a few SQP steps
-        # before the first node is coordinated again (each step squares the residual).
-        res = self.ocp.solve(
-            state,
-            cmds,
-            guess,
-            soft=self._soft,
-            rti_steps=_RTI_RECOVERY if self._soft else None,
-            steer_accel=acc,
-        )
-        self.last_result = res
-        if self._seeded:
-            self._seed_stayed = bool(np.max(np.abs(res.rho)) < 1e-4)
-            self._seeded = False
-        reason = ""
-        if not res.success:
-            reason = f"solver: {res.status}"
+        res: OCPResult | None = None
+        if self._late is not None:
+            reason = "budget: the previous solve is still running"
         else:
-            reason = self._check(res, state, acc)
-        if self.config.budget_clock == "cpu":
-            elapsed = (time.thread_time() - c0) * 1e3
-        else:
-            elapsed = (time.perf_counter() - t0) * 1e3
-        if not reason and elapsed > self.budget_ms:
-            reason = f"budget: {elapsed:.2f} ms > {self.budget_ms:.2f} ms"
+            guess = self._warm_start(state, cmds)
+            # After a PID fallback (or from an unknown initial state) the wheels may agree on
+            # no ICM: let the OCP restore coordination through its penalised slacks instead of
+            # being infeasible (OCPSpec.slip_penalty). A real-time iteration off its plan needs
+            # a few SQP steps before the first node is coordinated again.
+            soft = self._soft
+            # A real-time iteration from a cold or rejected start needs a few SQP steps.
+            recover = soft or self._plan is None or self._plan.next > 1
+
+            def solve() -> OCPResult:
+                return self.ocp.solve(
+                    state,
+                    cmds,
+                    guess,
+                    soft=soft,
+                    rti_steps=_RTI_RECOVERY if recover else None,
+                    steer_accel=acc,
+                )
+
+            res, reason = self._run_solve(solve, t0)
+        if res is not None:
+            self.last_result = res
+            if self._seeded:
+                self._seed_stayed = bool(np.max(np.abs(res.rho)) < 1e-4)
+                self._seeded = False
+            steer, speed = res.steer[0], res.speed[0]
+            coordinated = False
+            if res.success or res.code is SolveStatus.TIME_LIMIT:
+                # The first node put exactly on its ICM; a solve stopped at its time limit is
+                # used only so. A soft solve still restoring the coordination sends its own.
+                plan = _Plan(res.steer, res.speed, res.rho, res.direction, res.icm, next=0)
+                node = self._node(plan, 0)
+                if node is not None and not self._check(*node, state, acc):
+                    (steer, speed), coordinated = node, True
+                elif res.success:
+                    reason = self._check(steer, speed, state, acc)
+                else:
+                    reason = f"solver: {res.status} (first node not coordinated)"
+            else:
+                reason = f"solver: {res.status}"
+            elapsed = (time.thread_time() - c0 if cpu else time.perf_counter() - t0) * 1e3
+            if not reason and elapsed > self.budget_ms:
+                reason = f"budget: {elapsed:.2f} ms > {self.budget_ms:.2f} ms"
         if reason:
-            if (
-                res.success
-                or res.code is SolveStatus.TIME_LIMIT
-                or (self.ocp.spec.rti and res.iterations > 0)
-            ):
-                # Late (or stopped at the budget), or a rejected real-time iteration (which
-                # converges over the following steps): still the best start for the next try.
-                self._guess = self.ocp.shift(res.guess)
-            elif self._guess is not None:
-                self._guess = self.ocp.shift(self._guess)
-            # The multipliers are kept: without them (the active-set guess) IPOPT needs ~10
-            # more iterations, and the next step is late too (notes/mpc.md, third session).
-            self._soft = True
-            sp = self._fallback(t, cmds[0], state, acc)
-            ms = (time.perf_counter() - t0) * 1e3
-            info: dict[str, Any] = {
-                "reason": reason,
-                "status": res.status,
-                "code": res.code.value,
-                "iterations": res.iterations,
-            }
-            return Setpoint(sp.steer, sp.speed, sp.icm, Mode.FALLBACK, ms, info)
+            return self._fallback_step(t, cmds[0], state, acc, res, reason, t0)
+        assert res is not None
         self._guess = self.ocp.shift(res.guess)
         # A soft solve from uncoordinated wheels restores coordination over a few steps (the
         # steering acceleration limit): until its first node is coordinated, the next solve
         # must be soft too, else it is infeasible and falls back again.
-        self._soft = self.ocp.first_node_violation(res) > _COORD_TOL
-        steer, speed = self._clip(res.steer[0], res.speed[0], state, acc)
+        self._soft = not coordinated and self.ocp.first_node_violation(res) > _COORD_TOL
+        steer, speed = self._clip(steer, speed, state, acc)
+        plan.next = 1
+        self._plan = None if self._soft else plan
+        self._sent = (steer, speed)
         icm = res.icm[0].copy()
         self.pid.sync(icm)
         ms = (time.perf_counter() - t0) * 1e3
@@ -419,6 +514,166 @@ class MPCController:
             "solve_ms": res.solve_ms,
         }
         return Setpoint(steer, speed, icm, Mode.OPTIMISER, ms, info)
+
+    def _node(
+        self, plan: _Plan, k: int, tol: float = _PROJECT_TOL
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Node ``k`` of ``plan`` put exactly on its ICM: the wheel angles and speeds of
+        :func:`icmplan.kinematics.wheel_setpoints` for the node's ``rho·u``, on the branch of
+        the plan's angles. The solver meets the coordination to its tolerance (1e-9) when it
+        converges and to about 1e-7 when stopped at its time limit; None when the plan's
+        angles or speeds are further than ``tol`` from the ICM's (not coordinated)."""
+        u = plan.direction[k]
+        nu = float(np.linalg.norm(u))
+        if not (math.isfinite(nu) and nu > 0.0):
+            return None
+        u = u / nu
+        icm = np.array([1.0, math.atan2(u[1], u[0]), math.atan2(u[2], math.hypot(u[0], u[1]))])
+        steer, unit_speed = wheel_setpoints(self.platform, icm, plan.steer[k])
+        speed = plan.rho[k] * np.asarray(unit_speed)
+        gap = max(np.max(np.abs(steer - plan.steer[k])), np.max(np.abs(speed - plan.speed[k])))
+        return (np.asarray(steer), speed) if gap <= tol else None
+
+    def _run_solve(self, solve: Any, t0: float) -> tuple[OCPResult | None, str]:
+        """Run ``solve``: in the calling thread with the CPU clock, else in the solve thread,
+        waited for until the step's deadline (the budget less what the fallback needs). A
+        solve still running then is left to finish (IPOPT stops at its own time limit soon
+        after); its result only warm-starts a later step (:meth:`_collect_late`)."""
+        if self.config.budget_clock == "cpu" or not self.config.deadline:
+            return solve(), ""
+        if self._thread is None:
+            self._thread = _SolveThread()
+            weakref.finalize(self, self._thread.close)
+        fut = self._thread.submit(solve)
+        wait = self.budget_ms - _FALLBACK_RESERVE_MS - (time.perf_counter() - t0) * 1e3
+        try:
+            return fut.result(timeout=max(wait, 0.0) * 1e-3), ""
+        except TimeoutError:
+            self._late = (fut, 0)
+            return None, f"budget: no solution at the deadline ({self.budget_ms:g} ms)"
+
+    def _collect_late(self) -> None:
+        """A late solve that has finished since: its plan, shifted to now, warm-starts the
+        next solve.
+
+        A loop paced at the control period gives a late solve the rest of the period to
+        finish; the simulator calls the steps back to back, so a late solve is first waited
+        for until one period after the last step returned (that wait is not the step's)."""
+        if self._late is None:
+            return
+        fut, age = self._late
+        idle = self.platform.dt - (time.perf_counter() - self._returned)
+        if idle > 0.0 and not fut.done():
+            wait([fut], timeout=idle)
+        if not fut.done():
+            self._late = (fut, age + 1)
+            return
+        self._late = None
+        try:
+            res = fut.result()
+        except Exception:  # a failed late solve only loses its warm start
+            return
+        if res.success or res.code is SolveStatus.TIME_LIMIT:
+            self._guess = self.ocp.shift(res.guess, age + 1)
+
+    def _fallback_step(
+        self,
+        t: float,
+        command: np.ndarray,
+        state: WheelState,
+        acc: np.ndarray,
+        res: OCPResult | None,
+        reason: str,
+        t0: float,
+    ) -> Setpoint:
+        """A step without a new solution (``reason``): the previous plan's next node when the
+        wheels executed that plan so far and the node is within the limits from the measured
+        state (coordinated, like every node of the plan), else the PID's output clipped to the
+        limits. Both are ``Mode.FALLBACK``; between them, a solve stopped at its time limit
+        whose first node is nearly coordinated sends that (:meth:`_near_iterate`).
+
+        The next solve starts from this step's late (or stopped at the budget) solution or
+        rejected real-time iteration shifted, which converges over the following steps (the
+        last plan shifted, a feasible start when its node was sent, is one for the old
+        command: after a command step the solves started from it all ran late).
+        The multipliers are kept: without them (the active-set guess) IPOPT needs ~10 more
+        iterations, and the next step is late too (notes/mpc.md)."""
+        info: dict[str, Any] = {"reason": reason}
+        if res is not None:
+            info.update(status=res.status, code=res.code.value, iterations=res.iterations)
+        node = self._plan_node(state, acc)
+        if node is not None:
+            info["fallback"] = "plan"
+        elif res is not None and res.code is SolveStatus.TIME_LIMIT:
+            node = self._near_iterate(res, state, acc)
+            info["fallback"] = "iterate"
+        usable = res is not None and (
+            res.success
+            or res.code is SolveStatus.TIME_LIMIT
+            or (self.ocp.spec.rti and res.iterations > 0)
+        )
+        if usable:
+            assert res is not None
+            self._guess = self.ocp.shift(res.guess)
+        elif self._guess is not None:
+            self._guess = self.ocp.shift(self._guess)
+        if node is not None:
+            steer, speed, icm = node
+        else:
+            self._plan = None
+            self._soft = True
+            sp = self._pid_step(t, command, state, acc)
+            steer, speed, icm = sp.steer, sp.speed, sp.icm
+            info["fallback"] = "pid"
+        self._sent = (steer, speed)
+        ms = (time.perf_counter() - t0) * 1e3
+        return Setpoint(steer, speed, icm, Mode.FALLBACK, ms, info)
+
+    def _near_iterate(
+        self, res: OCPResult, state: WheelState, acc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The first node of a solve stopped at its time limit, clipped to the limits (an
+        interior-point iterate meets its bounds, not yet all its rows). Within ``_NEAR_TOL``
+        of its ICM it is off by far less than the one-step reach of the jerk bound and the
+        next solve stays hard; further, the next solve is soft. Either way the next solve
+        continues from this iterate with the wheels where it put them and converges over the
+        following steps, where a PID step clipped wheel by wheel would start every solve from
+        wheels its plan does not know. None if the iterate is not finite."""
+        plan = _Plan(res.steer, res.speed, res.rho, res.direction, res.icm, next=0)
+        raw_s, raw_v = res.steer[0], res.speed[0]
+        if not (np.all(np.isfinite(raw_s)) and np.all(np.isfinite(raw_v))):
+            return None
+        steer, speed = self._clip(raw_s, raw_v, state, acc)
+        moved = max(np.max(np.abs(steer - raw_s)), np.max(np.abs(speed - raw_v)))
+        if moved > _NEAR_TOL or self._node(plan, 0, _NEAR_TOL) is None:
+            self._soft = True
+        icm = res.icm[0].copy()
+        self.pid.sync(icm)
+        self._plan = None
+        return steer, speed, icm
+
+    def _plan_node(
+        self, state: WheelState, acc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The last plan's next node, clipped exactly, if the wheels are where the last
+        setpoint sent them and the node is within every limit from there; else None."""
+        plan, sent = self._plan, self._sent
+        if plan is None or sent is None or plan.next >= len(plan.steer):
+            return None
+        if not (
+            np.allclose(state.steer, sent[0], rtol=0.0, atol=_ON_PLAN_TOL)
+            and np.allclose(state.speed, sent[1], rtol=0.0, atol=_ON_PLAN_TOL)
+        ):
+            return None
+        k = plan.next
+        node = self._node(plan, k)
+        if node is None or self._check(*node, state, acc):
+            return None
+        plan.next += 1
+        steer, speed = self._clip(*node, state, acc)
+        icm = plan.icm[k].copy()
+        self.pid.sync(icm)
+        return steer, speed, icm
 
     def settings(self) -> dict[str, Any]:
         d = asdict(self.config)
@@ -487,18 +742,21 @@ class MPCController:
             return self.ocp.guess_hold(state, cmds)
         return g
 
-    def _check(self, res: OCPResult, state: WheelState, acc0: np.ndarray) -> str:
-        """Empty when the first node is within the limits (to _CHECK_RTOL), else a reason."""
+    def _check(
+        self, steer: np.ndarray, speed: np.ndarray, state: WheelState, acc0: np.ndarray
+    ) -> str:
+        """Empty when the setpoint is within the limits from ``state`` (to _CHECK_RTOL), else
+        a reason."""
         lim = self.platform.limits
         dt = self.platform.dt
-        rate = (res.steer[0] - state.steer) / dt
+        rate = (steer - state.steer) / dt
         acc = (rate - state.steer_rate) / dt
-        dacc = (res.speed[0] - state.speed) / dt
+        dacc = (speed - state.speed) / dt
         tol = 1.0 + _CHECK_RTOL
         checks: tuple[tuple[np.ndarray, float, str], ...] = (
             (np.abs(rate), lim.steer_rate, "steer rate"),
             (np.abs(acc), lim.steer_accel, "steer accel"),
-            (np.abs(res.speed[0]), lim.drive_speed, "drive speed"),
+            (np.abs(speed), lim.drive_speed, "drive speed"),
             (np.abs(dacc), lim.drive_accel, "drive accel"),
         )
         if self.ocp.spec.jerk:
@@ -523,9 +781,10 @@ class MPCController:
         jerk = acc0 if self.ocp.spec.jerk else None
         return clip_setpoints(self.platform, state, steer, speed, steer_accel=jerk)
 
-    def _fallback(
+    def _pid_step(
         self, t: float, command: np.ndarray, state: WheelState, acc0: np.ndarray
     ) -> Setpoint:
+        """The paper's PID step, clipped to the limits from the measured state."""
         sp = self.pid.step(t, command, state)
         steer, speed = self._clip(sp.steer, sp.speed, state, acc0)
         if not (np.all(np.isfinite(steer)) and np.all(np.isfinite(speed))):
