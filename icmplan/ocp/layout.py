@@ -301,7 +301,7 @@ class StageDims:
     def of(cls, spec: OCPSpec) -> StageDims:
         w = spec.platform.n_wheels
         nd = 3 if spec.parametrisation == "unit" else 2
-        # HPIPM and fatrop were 2-3x slower with the (fixed) slack variables: IPOPT only.
+        # HPIPM and fatrop were slower with the (fixed) slack variables: IPOPT only.
         soft = spec.slip_penalty is not None and spec.solver == "ipopt"
         n_slack = 4 * w if soft else 0
         # With jerk rows, structure-exploiting solvers get the accelerations as states (the

@@ -94,8 +94,8 @@ class OCP:
             raise ValueError(f"solver of another structure: sizes {got}, this OCP {want}")
         self.solver = solver
         # Zero-copy calls through persistent arrays (Function.buffer): converting the eight
-        # numpy inputs to DM and the outputs back took ~0.8 ms per call, a third of an RTI
-        # step (notes/mpc.md).
+        # numpy inputs to DM and the outputs back was a large part of an RTI step
+        # (notes/ocp.md).
         sv = solver
         self._in = {
             sv.name_in(i): np.zeros(sv.size1_in(i) * sv.size2_in(i)) for i in range(sv.n_in())
@@ -261,8 +261,8 @@ class OCP:
         the steering brakes toward rest at the acceleration limit (zero rate within one step
         when it can, so the angles and with them the parallel constraints are held), the drive
         speed, rho and the ICM direction are held. Repeating the last stage verbatim instead
-        would leave a dynamics gap of ``dt·steer_accel·alpha`` (0.8 rad/s at Care-O-bot's
-        limits when the plan ends in a turn), and IPOPT needed 10–23 iterations to close it.
+        would leave a dynamics gap of ``dt·steer_accel·alpha`` when the plan ends in a turn,
+        which IPOPT needs many iterations to close (notes/ocp.md).
         """
         if steps <= 0:
             return guess

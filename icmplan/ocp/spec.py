@@ -71,9 +71,8 @@ IPOPT_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "max_iter": 200,
         "mu_strategy": "adaptive",
         "linear_solver": "mumps",
-        # MUMPS's MC64 permuting scaling and its scaling, recomputed every call: off saves
-        # ~1.8 ms of a 5-6 ms warm one-iteration call at N = 20 with no change in the
-        # iteration counts (notes/mpc.md).
+        # MUMPS's MC64 permuting scaling and its scaling are recomputed every call; off,
+        # a warm call is cheaper and the iteration counts are unchanged (notes/ocp.md).
         "mumps_permuting_scaling": 0,
         "mumps_scaling": 0,
         "warm_start_init_point": "yes",
@@ -93,14 +92,12 @@ def ipopt_receding(barrier: float = 1e-4) -> dict[str, Any]:
 
     An interior-point method warm-starts badly from a point on the boundary of its bounds:
     when a command change moves the active set of the (nearly bang-bang) optimum, IPOPT
-    driving mu to 0 needed 12-21 iterations from the shifted plan, its steps cut short by the
-    fraction-to-boundary rule. Held at mu = 1e-4, each solve returns the minimiser of the
-    barrier problem -- strictly inside every bound, the equalities (the coordination) still
-    to ``constr_viol_tol`` -- the shifted barrier solution is a centred start for the next,
-    and the hard steps take 5-10 iterations. Closed loop at 20 ms, fallback 0-77 % -> 0-1 %
-    of steps at Care-O-bot's limits, with the exact optimum's tracking (notes/mpc.md, fourth
-    session). 1e-3 and 1e-5 were slower; the planner and a plain :class:`OCP` keep the exact
-    optimum.
+    driving mu to 0 needs many iterations from the shifted plan, its steps cut short by the
+    fraction-to-boundary rule. Held at mu = ``barrier``, each solve returns the minimiser of
+    the barrier problem -- strictly inside every bound, the equalities (the coordination)
+    still to ``constr_viol_tol`` -- so the shifted barrier solution is a centred start for
+    the next, and the hard steps take far fewer iterations (figures and the choice of 1e-4:
+    notes/ocp.md). The planner and a plain :class:`OCP` keep the exact optimum.
     """
     if not barrier > 0:
         raise ValueError(f"barrier must be positive, got {barrier}")
@@ -121,11 +118,11 @@ FATROP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
     {"print_level": 0, "tol": 1e-8, "max_iter": 200}
 )
 
-#: sqpmethod options (the fast option): exact-Hessian SQP whose QPs are solved by HPIPM with
-#: the OCP's stage structure (a Riccati recursion; see notes/mpc.md). Warm-started from the
-#: shifted previous solution it converges in 1–3 iterations; ``max_iter`` bounds the time of a
-#: hard step (a step that does not converge falls back in the MPC). ``qpsol_options`` given in
-#: ``OCPSpec.options`` are merged into the defaults below.
+#: sqpmethod options (the fast option): SQP whose QPs are solved by HPIPM with the OCP's stage
+#: structure (a Riccati recursion). Warm-started from the shifted previous solution it needs
+#: few iterations (notes/ocp.md); ``max_iter`` bounds the time of a hard step (a step that
+#: does not converge falls back in the MPC). ``qpsol_options`` given in ``OCPSpec.options``
+#: are merged into the defaults below.
 SQP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
     {
         "qpsol": "hpipm",
@@ -139,8 +136,8 @@ SQP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "tol_pr": 1e-9,
     }
 )
-#: HPIPM: "balance" mode and mu0 = 1 took RTI steps from 2.74 to 2.12 ms median (slalom,
-#: N = 20, one run, quiet machine); "speed" modes failed often (notes/mpc.md).
+#: HPIPM: "balance" mode and mu0 = 1 were the fastest reliable settings; the "speed" modes
+#: failed often (notes/ocp.md).
 HPIPM_DEFAULTS: Mapping[str, Any] = MappingProxyType(
     {"iter_max": 50, "mode": "balance", "mu0": 1.0}
 )
@@ -191,17 +188,17 @@ class OCPSpec:
         with ``soft=True``; then the optimiser restores coordination as fast as the limits
         allow, and from a coordinated state the slacks stay zero (exact penalty: the weight
         exceeds the equalities' multipliers). Built for IPOPT only: with the slack
-        variables fixed, HPIPM and fatrop were 2-3x slower, and fatrop did not converge with
-        them open; their solves from an uncoordinated state are infeasible (fallback).
+        variables fixed, HPIPM and fatrop were slower, and fatrop did not converge with them
+        open (notes/ocp.md); their solves from an uncoordinated state are infeasible
+        (fallback).
     rti : bool
         Real-time iteration (sqpmethod only): one Gauss-Newton SQP step per solve from the
         shifted previous plan, accepted when node 0's constraints hold to :data:`RTI_TOL`
         (the setpoint sent is coordinated and within the limits); the plan converges over
-        the following steps. The fastest option (notes/mpc.md).
+        the following steps. The fastest option (notes/ocp.md).
     rti_steps : int
         SQP steps an RTI solve may take until node 0 is accepted (a command change can need
-        two: on the benchmark stream at N = 20, 1 step rejected 1.7 % of steps with p99
-        3.9 ms; 2 steps rejected none with p99 6.8 ms).
+        two; the trade between rejected steps and step time: notes/ocp.md).
     jerk : bool
         Bound the steering and drive jerk (``limits.steer_jerk``, ``drive_jerk``) as hard
         rows on the change of acceleration between nodes, node 0 from the wheels' current
