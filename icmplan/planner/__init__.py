@@ -29,11 +29,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from icmplan.kinematics import wheel_direction
 from icmplan.ocp import Weights
 from icmplan.planner.baseline import Baseline, Unreachable, baseline
 from icmplan.planner.cache import SolverCache, default_cache_dir
 from icmplan.planner.check import check_plan
-from icmplan.planner.geometry import wheel_direction
 from icmplan.planner.pose_nlp import POSE_WEIGHTS, SLACK_WEIGHT
 from icmplan.planner.poses import plan_poses
 from icmplan.planner.profiles import bang_bang_steps, bang_bang_time

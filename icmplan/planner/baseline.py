@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from icmplan.errors import InputError
-from icmplan.kinematics import integrate_poses, wheel_setpoints
-from icmplan.planner.geometry import icm_rows, pose_targets, slerp, wheel_direction, wheels_for
+from icmplan.kinematics import integrate_poses, wheel_direction, wheel_setpoints
+from icmplan.planner.geometry import icm_rows, pose_targets, slerp, wheels_for
 from icmplan.planner.profiles import bang_bang_steps, ramp
 from icmplan.platform import Platform
 from icmplan.scenario import Obstacle, PoseTask
@@ -327,6 +327,8 @@ def initial_direction(
     if initial_steer is None:
         return None, None
     s0 = initial_angles(platform, initial_steer, "plan")
+    # Signed so that the wheels roll forward (the kinematics' convention); the baseline is
+    # the same motion from -u (rho and u change sign together).
     u, resid = wheel_direction(platform, s0)
     if resid > 1e-6:
         raise InputError(

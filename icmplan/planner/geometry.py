@@ -17,7 +17,6 @@ __all__ = [
     "icm_rows",
     "pose_targets",
     "slerp",
-    "wheel_direction",
     "wheels_for",
     "wrap",
 ]
@@ -48,23 +47,6 @@ def slerp(a: np.ndarray, b: np.ndarray, t: Any) -> np.ndarray:
     else:
         out = (np.outer(np.sin((1 - t) * om), a) + np.outer(np.sin(t * om), b)) / math.sin(om)
     return out / np.linalg.norm(out, axis=1, keepdims=True)
-
-
-def wheel_direction(platform: Platform, steer: Any) -> tuple[np.ndarray, float]:
-    """Unit scaled-twist direction that the steering angles agree on, and the disagreement.
-
-    The parallel condition ``ax·sin s − ay·cos s = 0`` of each wheel is linear in the direction
-    ``u`` (``ax = u_x − y·u_z/d_max``, ``ay = u_y + x·u_z/d_max``); the direction is the right
-    singular vector of the smallest singular value, which measures the disagreement (0: one ICM).
-    """
-    s = np.asarray(steer, float)
-    xy = platform.axes
-    sn, cs = np.sin(s), np.cos(s)
-    a = np.stack([sn, -cs, -(xy[:, 1] * sn + xy[:, 0] * cs) / platform.d_max], axis=1)
-    _, sv, vt = np.linalg.svd(a)
-    u = vt[-1] / np.linalg.norm(vt[-1])
-    resid = float(sv[-1]) if len(sv) == 3 else 0.0
-    return u, resid
 
 
 def icm_rows(rho: np.ndarray, u: np.ndarray) -> np.ndarray:
