@@ -26,7 +26,7 @@ from icmplan.platform import Platform
 from icmplan.runfile import Run
 from icmplan.state import Mode, Setpoint, WheelState
 
-__all__ = ["Smoother", "WheelModules", "initial_angles", "safe_stop", "simulate"]
+__all__ = ["Smoother", "WheelModules", "initial_angles", "record_run", "safe_stop", "simulate"]
 
 #: Relative slack on the limits when deciding that a setpoint is feasible and executed exactly:
 #: finite differences of a sequence planned at the limit land a few ulps either side of it.
@@ -382,51 +382,104 @@ def simulate(
         if progress is not None:
             progress(k + 1, n)
 
-    twist, slip = estimate_twist(platform, act_steer, act_speed)
-    pose = integrate_poses(twist, dt)
-    prev_steer = np.vstack([steer0[None, :], out_steer[:-1]])
-    steer_rate = (out_steer - prev_steer) / dt
-    steer_accel = np.diff(np.vstack([np.zeros((1, w)), steer_rate]), axis=0) / dt
-    prev_speed = np.vstack([np.zeros((1, w)), out_speed[:-1]])
-    wheel_accel = (out_speed - prev_speed) / dt
+    return record_run(
+        platform,
+        steer=out_steer,
+        speed=out_speed,
+        icm=out_icm,
+        steer_actual=act_steer,
+        speed_actual=act_speed,
+        steer0=steer0,
+        cmd=cmd,
+        cmd_raw=cmd_raw,
+        mode=mode,
+        solve_ms=solve_ms,
+        controller={"name": controller.name, "settings": controller.settings()},
+        smoother=None
+        if smoother is None
+        else {"name": type(smoother).__name__, "settings": _settings_of(smoother)},
+        scenario=scenario,
+        meta={
+            "nan_steps": nan_steps,
+            "scaled_steps": int(np.count_nonzero(scaled)),
+            "bad_setpoints": bad_setpoints,
+        },
+        ctrl_steer=ctrl_steer,
+        ctrl_speed=ctrl_speed,
+    )
 
-    meta: dict[str, Any] = {
+
+def record_run(
+    platform: Platform,
+    *,
+    steer: np.ndarray,
+    speed: np.ndarray,
+    icm: np.ndarray,
+    steer_actual: np.ndarray,
+    speed_actual: np.ndarray,
+    steer0: np.ndarray,
+    cmd: np.ndarray | None,
+    cmd_raw: np.ndarray | None,
+    mode: np.ndarray,
+    solve_ms: np.ndarray,
+    controller: dict[str, Any],
+    smoother: dict[str, Any] | None,
+    scenario: str,
+    meta: dict[str, Any],
+    pose0: Any = (0.0, 0.0, 0.0),
+    ctrl_steer: np.ndarray | None = None,
+    ctrl_speed: np.ndarray | None = None,
+) -> Run:
+    """The :class:`~icmplan.runfile.Run` of setpoints the wheel modules executed (the one place
+    a run is assembled: :func:`simulate` and the planner's ideal execution).
+
+    ``steer``, ``speed`` (n, W) and ``icm`` (n, 3) are the setpoints sent, ``steer_actual`` and
+    ``speed_actual`` (n, W) what the modules reached, ``steer0`` (W,) the angles before row 0
+    (the base starts at rest), ``pose0`` the pose before row 0. The achieved twist and slip are
+    fitted to the modules' motion, the pose integrates the twist; setpoint rates and
+    accelerations are backward differences, row 0's from the initial state at rest.
+    ``cmd`` None records the achieved twist as the command. ``controller`` and ``smoother``
+    (name and settings) and ``scenario`` open ``meta``; the keys of ``meta`` follow.
+    """
+    dt = platform.dt
+    n, w = steer.shape
+    twist, slip = estimate_twist(platform, steer_actual, speed_actual)
+    pose = integrate_poses(twist, dt, pose0)
+    prev_steer = np.vstack([steer0[None, :], steer[:-1]])
+    steer_rate = (steer - prev_steer) / dt
+    steer_accel = np.diff(np.vstack([np.zeros((1, w)), steer_rate]), axis=0) / dt
+    prev_speed = np.vstack([np.zeros((1, w)), speed[:-1]])
+    wheel_accel = (speed - prev_speed) / dt
+    full: dict[str, Any] = {
         "platform": platform.to_dict(),
         "limits": asdict(platform.limits),
-        "controller": {"name": controller.name, "settings": controller.settings()},
-        "smoother": None
-        if smoother is None
-        else {
-            "name": type(smoother).__name__,
-            "settings": _settings_of(smoother),
-        },
+        "controller": controller,
+        "smoother": smoother,
         "scenario": scenario,
         "icmplan": icmplan.__version__,
         "dt": dt,
         "n_steps": n,
-        "nan_steps": nan_steps,
-        "scaled_steps": int(np.count_nonzero(scaled)),
-        "bad_setpoints": bad_setpoints,
+        **meta,
     }
     return Run(
         t=np.arange(n) * dt,
-        cmd=cmd,
+        cmd=twist.copy() if cmd is None else cmd,
         twist=twist,
-        icm=out_icm,
-        steer=out_steer,
+        icm=icm,
+        steer=steer,
         steer_rate=steer_rate,
         steer_accel=steer_accel,
-        wheel_speed=out_speed,
+        wheel_speed=speed,
         wheel_accel=wheel_accel,
         pose=pose,
         slip=slip,
         mode=mode,
         solve_ms=solve_ms,
-        meta=meta,
+        meta=full,
         cmd_raw=cmd_raw,
         steer_init=steer0,
-        steer_actual=act_steer,
-        speed_actual=act_speed,
+        steer_actual=steer_actual,
+        speed_actual=speed_actual,
         ctrl_steer=ctrl_steer,
         ctrl_speed=ctrl_speed,
     )

@@ -5,16 +5,15 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
-import icmplan
-from icmplan.kinematics import clamp_command, estimate_twist, integrate_poses
+from icmplan.kinematics import clamp_command
 from icmplan.platform import Platform
 from icmplan.runfile import Run, summarize
-from icmplan.sim import WheelModules
+from icmplan.sim import WheelModules, record_run
 
 __all__ = [
     "PlanMode",
@@ -194,7 +193,6 @@ def plan_run(
 ) -> tuple[Run, float]:
     """The run of the ideal execution of a plan, and the execution error (max |actual −
     setpoint| of the wheel modules, rad or m/s)."""
-    dt = platform.dt
     n, w = steer.shape
     modules = WheelModules.at_rest(platform, steer0)
     act_s = np.zeros((n, w))
@@ -204,50 +202,32 @@ def plan_run(
         act_s[k] = modules.steer
         act_v[k] = modules.speed
     err = float(max(np.abs(act_s - steer).max(), np.abs(act_v - speed).max())) if n else 0.0
-    twist, slip = estimate_twist(platform, act_s, act_v)
-    pose = integrate_poses(twist, dt, pose0)
-    rate = np.diff(np.vstack([steer0[None], steer]), axis=0) / dt
-    accel = np.diff(np.vstack([np.zeros((1, w)), rate]), axis=0) / dt
-    waccel = np.diff(np.vstack([np.zeros((1, w)), speed]), axis=0) / dt
-    if cmd is None:
-        cmd = twist.copy()
     scaled = 0
     if cmd_raw is not None:
         _, sc = clamp_command(platform, cmd_raw)
         scaled = int(np.count_nonzero(sc))
-    meta: dict[str, Any] = {
-        "platform": platform.to_dict(),
-        "limits": asdict(platform.limits),
-        "controller": {"name": "plan", "settings": settings},
-        "smoother": None,
-        "scenario": scenario,
-        "icmplan": icmplan.__version__,
-        "dt": dt,
-        "n_steps": n,
-        "nan_steps": 0,
-        "scaled_steps": scaled,
-        "start_pose": [float(v) for v in pose0],
-        "initial_steer": steer0.tolist(),
-        **extra_meta,
-    }
-    run = Run(
-        t=np.arange(n) * dt,
-        cmd=cmd,
-        twist=twist,
-        icm=icm,
+    run = record_run(
+        platform,
         steer=steer,
-        steer_rate=rate,
-        steer_accel=accel,
-        wheel_speed=speed,
-        wheel_accel=waccel,
-        pose=pose,
-        slip=slip,
-        mode=np.zeros(n, dtype=np.int64),
-        solve_ms=np.zeros(n),
-        meta=meta,
-        cmd_raw=cmd_raw,
-        steer_init=steer0,
+        speed=speed,
+        icm=icm,
         steer_actual=act_s,
         speed_actual=act_v,
+        steer0=steer0,
+        cmd=cmd,
+        cmd_raw=cmd_raw,
+        mode=np.zeros(n, dtype=np.int64),
+        solve_ms=np.zeros(n),
+        controller={"name": "plan", "settings": settings},
+        smoother=None,
+        scenario=scenario,
+        meta={
+            "nan_steps": 0,
+            "scaled_steps": scaled,
+            "start_pose": [float(v) for v in pose0],
+            "initial_steer": steer0.tolist(),
+            **extra_meta,
+        },
+        pose0=pose0,
     )
     return run, err
