@@ -107,7 +107,15 @@ def _code_hash() -> str:
 
 
 #: Modules whose code is compiled into a cached solver.
-_BUILT_FROM = ("ocp.py", "kinematics.py", "platform.py", "planner/pose_nlp.py")
+_BUILT_FROM = (
+    "ocp/spec.py",
+    "ocp/layout.py",
+    "ocp/build.py",
+    "ocp/problem.py",
+    "kinematics.py",
+    "platform.py",
+    "planner/pose_nlp.py",
+)
 
 
 def _atomic(path: Path, write: Any, suffix: str) -> None:
