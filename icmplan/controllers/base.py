@@ -9,13 +9,42 @@ interface (:class:`~icmplan.state.WheelState`, :class:`~icmplan.state.Setpoint`,
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from icmplan.errors import InputError
 from icmplan.state import Mode, Setpoint, WheelState
 
-__all__ = ["Controller", "Mode", "Setpoint", "WheelState"]
+__all__ = ["Controller", "Mode", "Setpoint", "WheelState", "setting_number"]
+
+
+def setting_number(
+    where: str,
+    value: Any,
+    *,
+    positive: bool = False,
+    allow_none: bool = False,
+    maximum: float | None = None,
+) -> Any:
+    """A controller setting ``where`` checked to be a finite number ≥ 0 (> 0 if ``positive``,
+    ≤ ``maximum`` if given), as a float (None passes with ``allow_none``); otherwise a one-line
+    :class:`~icmplan.errors.InputError` naming the setting. The settings dataclasses call it in
+    ``__post_init__``."""
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"controller settings: '{where}' must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
+        kind = "positive" if positive else "non-negative"
+        raise InputError(f"controller settings: '{where}' must be {kind} and finite, got {value!r}")
+    if maximum is not None and v > maximum:
+        raise InputError(
+            f"controller settings: '{where}' must be at most {maximum:g}, got {value!r}"
+        )
+    return v
 
 
 @runtime_checkable

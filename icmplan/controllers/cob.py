@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from icmplan.controllers.base import setting_number
 from icmplan.kinematics import SINGULAR_SPEED, steering_directions, twist_to_icm, wrap_angle
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
@@ -43,6 +44,13 @@ class CobSettings:
     virt_mass: float = 0.1
     w_measured: float = 0.6
     w_last_target: float = 0.4
+
+    def __post_init__(self) -> None:
+        for name in ("spring", "damp", "w_measured", "w_last_target"):
+            object.__setattr__(self, name, setting_number(name, getattr(self, name)))
+        object.__setattr__(
+            self, "virt_mass", setting_number("virt_mass", self.virt_mass, positive=True)
+        )
 
 
 class CobController:

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from icmplan.controllers.base import setting_number
 from icmplan.kinematics import axis_velocities, twist_to_icm, wheel_setpoints, wrap_angle
 from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
@@ -35,10 +36,15 @@ class GreedySettings:
     Attributes
     ----------
     steer_rate_scale : float
-        Fraction of the platform's steering-rate limit the generator may use (1: all of it).
+        Fraction of the platform's steering-rate limit the generator may use, in (0, 1]
+        (1: all of it).
     """
 
     steer_rate_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        scale = setting_number("steer_rate_scale", self.steer_rate_scale, positive=True, maximum=1)
+        object.__setattr__(self, "steer_rate_scale", scale)
 
 
 class GreedySetpointGenerator:

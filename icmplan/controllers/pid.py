@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from icmplan.controllers.base import setting_number
 from icmplan.controllers.baselines import command_icm, icm_from_state, setpoint_from_icm
 from icmplan.errors import InputError
 from icmplan.kinematics import canonical_icm, wrap_angle
@@ -41,18 +42,6 @@ from icmplan.platform import Platform
 from icmplan.state import Mode, Setpoint, WheelState
 
 __all__ = ["PIDController", "PIDGains", "PIDSettings"]
-
-
-def _number(where: str, value: Any, *, positive: bool = False, allow_none: bool = False) -> Any:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InputError(f"controller settings: '{where}' must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
-        kind = "positive" if positive else "non-negative"
-        raise InputError(f"controller settings: '{where}' must be {kind} and finite, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -81,14 +70,14 @@ class PIDGains:
     rate_limit: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kp", _number("kp", self.kp))
-        object.__setattr__(self, "ki", _number("ki", self.ki))
-        object.__setattr__(self, "kd", _number("kd", self.kd))
-        object.__setattr__(self, "b", _number("b", self.b))
+        object.__setattr__(self, "kp", setting_number("kp", self.kp))
+        object.__setattr__(self, "ki", setting_number("ki", self.ki))
+        object.__setattr__(self, "kd", setting_number("kd", self.kd))
+        object.__setattr__(self, "b", setting_number("b", self.b))
         object.__setattr__(
             self,
             "rate_limit",
-            _number("rate_limit", self.rate_limit, positive=True, allow_none=True),
+            setting_number("rate_limit", self.rate_limit, positive=True, allow_none=True),
         )
         if self.kp == 0.0 and self.ki == 0.0:
             raise InputError("controller settings: kp and ki cannot both be 0 (no feedback)")
@@ -148,7 +137,7 @@ class PIDSettings:
     def __post_init__(self) -> None:
         for name in ("rho", "phi", "theta"):
             object.__setattr__(self, name, _gains(name, getattr(self, name)))
-        object.__setattr__(self, "hold_speed", _number("hold_speed", self.hold_speed))
+        object.__setattr__(self, "hold_speed", setting_number("hold_speed", self.hold_speed))
 
     def loops(self) -> tuple[PIDGains, PIDGains, PIDGains]:
         return self.rho, self.phi, self.theta
