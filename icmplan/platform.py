@@ -200,8 +200,9 @@ class Platform:
         Two or more modules with distinct steering axes.
     limits : Limits
     d_max : float
-        Scale of the rotation in the scaled twist ``t* = (vx, vy, omega·d_max)``, m. Defaults to
-        the largest distance of a steering axis from the robot origin.
+        Scale of the rotation in the scaled twist ``t* = (vx, vy, omega·d_max)``, m. Given as
+        None (the default) it is derived: the largest distance of a steering axis from the
+        robot origin (0.0, the former spelling of "derive it", is read as None).
     control_rate : float
         Control cycle, Hz.
     """
@@ -209,9 +210,26 @@ class Platform:
     name: str
     wheels: tuple[Wheel, ...]
     limits: Limits
-    d_max: float = 0.0
-    control_rate: float = 50.0
+    d_max: float
+    control_rate: float
     _xy: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __init__(
+        self,
+        name: str,
+        wheels: tuple[Wheel, ...],
+        limits: Limits,
+        d_max: float | None = None,
+        control_rate: float = 50.0,
+    ) -> None:
+        # Written out (not the generated one) so that d_max can be None here while the
+        # attribute is always the resolved float.
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "wheels", wheels)
+        object.__setattr__(self, "limits", limits)
+        object.__setattr__(self, "d_max", d_max)
+        object.__setattr__(self, "control_rate", control_rate)
+        self.__post_init__()
 
     def __post_init__(self) -> None:
         wheels = tuple(self.wheels)
@@ -232,7 +250,7 @@ class Platform:
                         f"{MIN_AXIS_DISTANCE * 1e3:g} mm needed)"
                     )
         object.__setattr__(self, "_xy", xy)
-        if self.d_max == 0.0:
+        if self.d_max is None or self.d_max == 0.0:
             object.__setattr__(self, "d_max", float(np.max(np.hypot(xy[:, 0], xy[:, 1]))))
         d_max = _positive(f"platform '{self.name}'", "d_max", self.d_max)
         if not 1e-6 <= d_max <= 10 * MAX_GEOMETRY:
@@ -350,7 +368,7 @@ class Platform:
             max_translation=1.1,
             max_rotation=1.8,
         )
-        return cls("care-o-bot-3", wheels, limits, d_max=0.0, control_rate=50.0)
+        return cls("care-o-bot-3", wheels, limits, control_rate=50.0)
 
     @classmethod
     def care_o_bot_4(cls) -> Platform:
@@ -419,7 +437,7 @@ class Platform:
             max_translation=1.0,
             max_rotation=1.2,
         )
-        return cls("care-o-bot-4", wheels, limits, d_max=0.0, control_rate=50.0)
+        return cls("care-o-bot-4", wheels, limits, control_rate=50.0)
 
     # ----------------------------------------------------------------- TOML
     @classmethod
@@ -447,14 +465,14 @@ class Platform:
             except InputError as exc:
                 raise InputError(f"{where}: {exc}") from None
         if "d_max" in data:
-            # 0 means "derive it" only for the dataclass default; in a file it is a bad value.
+            # In a file an absent key derives it; 0 is a bad value.
             _positive(where, "d_max", data["d_max"])
         try:
             return cls(
                 name=data["name"],
                 wheels=tuple(wheels),
                 limits=Limits(**lim),
-                d_max=data.get("d_max", 0.0),
+                d_max=data.get("d_max"),
                 control_rate=data.get("control_rate", 50.0),
             )
         except InputError as exc:

@@ -349,7 +349,7 @@ def build_table(
     wheels: list[dict[str, Any]] | None = None,
     coupling: float = 0.0,
     control_rate: float = 50.0,
-    d_max: float = 0.0,
+    d_max: float | None = None,
 ) -> dict[str, Any]:
     """The platform table (SPEC §4, as :meth:`Platform.from_dict` takes it) of a loaded
     description plus overrides (the TOML's tables, see module doc)."""
@@ -445,7 +445,7 @@ def build_table(
         "limits": lim,
         "wheels": built,
     }
-    if d_max:
+    if d_max is not None:  # absent: the platform derives it
         table["d_max"] = d_max
     return table
 
@@ -504,5 +504,5 @@ def platform_table_from_toml(data: dict[str, Any], path: Path) -> dict[str, Any]
         wheels=wheels,
         coupling=float(data.get("coupling", 0.0)),
         control_rate=data.get("control_rate", 50.0),
-        d_max=float(data.get("d_max", 0.0)),
+        d_max=float(data["d_max"]) if "d_max" in data else None,
     )

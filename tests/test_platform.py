@@ -315,3 +315,21 @@ def test_programmatic_construction_is_checked() -> None:
     _expect_error(r"wheel 'a': 'radius'", Wheel, "a", 0.1, 0.0, 0.0)
     _expect_error(r"'steer_rate'", Limits, float("nan"), 1.0, 1.0, 1.0)
     _expect_error(r"'d_max'", Platform, "p", (w, dataclasses.replace(w, name="b", x=-0.1)), lim, -1)
+
+
+def test_d_max_none_derives_it_and_zero_is_read_as_none(tmp_path: Path) -> None:
+    """Issue 14.5: None (the default) derives d_max; 0.0, its former spelling, still does in
+    Python; a file derives it when the key is absent and rejects 0."""
+    cob = Platform.care_o_bot_3()
+    derived = float(np.max(np.hypot(cob.axes[:, 0], cob.axes[:, 1])))
+    assert cob.d_max == derived
+    for d in (None, 0.0):
+        p = Platform(cob.name, cob.wheels, cob.limits, d_max=d)
+        assert isinstance(p.d_max, float) and p.d_max == derived and p == cob
+    assert Platform(cob.name, cob.wheels, cob.limits, d_max=0.5).d_max == 0.5
+    assert dataclasses.replace(cob, d_max=None).d_max == derived
+    table = cob.to_dict()
+    del table["d_max"]
+    assert Platform.from_dict(table, "t").d_max == derived
+    with pytest.raises(InputError, match="'d_max'"):
+        Platform.from_dict({**table, "d_max": 0.0}, "t")
