@@ -203,6 +203,55 @@ def _finite_setpoint(sp: Setpoint, w: int) -> bool:
     )
 
 
+def _preview_table(platform: Platform, src: np.ndarray, rows: int) -> np.ndarray:
+    """The commands a controller may preview, clamped (non-finite rows zero), padded with the
+    last row to at least ``rows`` rows so that every window exists."""
+    if src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 1:
+        raise InputError(f"simulate: preview must have shape (m, 3), got {src.shape}")
+    ok = np.all(np.isfinite(src), axis=1)
+    table = np.zeros_like(src)
+    if np.any(ok):
+        table[ok], _ = clamp_command(platform, src[ok])
+    need = rows - table.shape[0]
+    if need > 0:
+        table = np.vstack([table, np.repeat(table[-1:], need, axis=0)])
+    return table
+
+
+def _window(table: np.ndarray | None, command: np.ndarray, k: int, steps: int) -> np.ndarray | None:
+    """The preview of step ``k``: rows k..k+steps−1 of ``table`` with row 0 the clamped
+    command; without a table, the command held (no future known); None without preview."""
+    if table is not None:
+        window = table[k : k + steps].copy()
+        window[0] = command
+        return window
+    if steps > 0:
+        return np.repeat(command[None], steps, axis=0)
+    return None
+
+
+def _controller_step(
+    controller: Controller,
+    smoother: Smoother | None,
+    t: float,
+    command: np.ndarray,
+    state: WheelState,
+    window: np.ndarray | None,
+) -> tuple[Setpoint | None, Setpoint | None, float]:
+    """One step of the controller (→ smoother): the setpoint to send (None when it is not
+    finite: a controller must never emit NaN; if one does, the base stops safely), the
+    controller's own setpoint (None when not finite), and the solve time, ms (the
+    controller's own figure, or the wall time of its step where it reports 0)."""
+    w = len(state.steer)
+    t0 = time.perf_counter()
+    raw = controller.step(t, command, state, window)
+    elapsed = (time.perf_counter() - t0) * 1e3
+    solve_ms = raw.solve_ms if raw.solve_ms > 0.0 else elapsed
+    own = raw if _finite_setpoint(raw, w) else None
+    sp = smoother.step(raw, state) if smoother is not None and own is not None else raw
+    return (sp if _finite_setpoint(sp, w) else None), own, solve_ms
+
+
 def initial_angles(platform: Platform, initial_steer: Any, where: str) -> np.ndarray:
     """Steering angles before the first step, shape (W,), rad: None = every wheel at 0, one
     angle for all wheels, or one per wheel. Raises InputError (naming ``where``) otherwise."""
@@ -243,6 +292,10 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
 ) -> Run:
     """Run ``controller`` in closed loop on ``commands`` and record the run (SPEC §7).
+
+    One loop over the steps with its recording arrays in view (longer than most functions
+    for that reason); what stands alone is a function of its own: the preview table and
+    window, the controller's step, the safe stop and the run record (:func:`record_run`).
 
     Parameters
     ----------
@@ -299,16 +352,7 @@ def simulate(
     prev_all = None
     if p_steps > 0 and preview is not None and preview is not False:
         src = cmd_raw if preview is True else np.asarray(preview, dtype=float)
-        if src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 1:
-            raise InputError(f"simulate: preview must have shape (m, 3), got {src.shape}")
-        ok = np.all(np.isfinite(src), axis=1)
-        prev_all = np.zeros_like(src)
-        if np.any(ok):
-            prev_all[ok], _ = clamp_command(platform, src[ok])
-        # Pad once so every window k..k+p−1 exists.
-        need = n + p_steps - prev_all.shape[0]
-        if need > 0:
-            prev_all = np.vstack([prev_all, np.repeat(prev_all[-1:], need, axis=0)])
+        prev_all = _preview_table(platform, src, n + p_steps)
 
     modules = WheelModules.at_rest(platform, steer0)
     state = modules.state()
@@ -341,25 +385,15 @@ def simulate(
                 if smoother is not None:
                     smoother.reset(state)
                 stopping = False
-            window = None
-            if prev_all is not None:
-                window = prev_all[k : k + p_steps].copy()
-                window[0] = cmd[k]
-            elif p_steps > 0:  # no future known: the current command, held
-                window = np.repeat(cmd[k][None], p_steps, axis=0)
-            t0 = time.perf_counter()
-            sp = controller.step(t, cmd[k].copy(), state, window)
-            elapsed = (time.perf_counter() - t0) * 1e3
-            solve_ms[k] = sp.solve_ms if sp.solve_ms > 0.0 else elapsed
-            if _finite_setpoint(sp, w):
-                ctrl_steer[k] = sp.steer
-                ctrl_speed[k] = sp.speed
-            if smoother is not None and _finite_setpoint(sp, w):
-                sp = smoother.step(sp, state)
-            if not _finite_setpoint(sp, w):
-                # A controller must never emit NaN; if one does, the base stops safely.
+            window = _window(prev_all, cmd[k], k, p_steps)
+            sp, own, solve_ms[k] = _controller_step(
+                controller, smoother, t, cmd[k].copy(), state, window
+            )
+            if own is not None:
+                ctrl_steer[k] = own.steer
+                ctrl_speed[k] = own.speed
+            if sp is None:
                 bad_setpoints += 1
-                sp = None
         else:
             nan_steps += 1
         if sp is None:
