@@ -406,6 +406,25 @@ def _load_toml(path: Path) -> Scenario:
         raise InputError(f"{f}: missing key 'duration'")
     _check_duration(f"{f}: duration", duration)
 
+    sines = _sines(f, cmd)
+    noise_std, seed = _noise(f, cmd)
+    return Scenario(
+        name=name,
+        description=description,
+        duration=duration,
+        times=arr[:, 0],
+        values=arr[:, 1:],
+        interp=interp,
+        sines=sines,
+        noise_std=noise_std,
+        noise_seed=seed,
+        initial_steer=initial_steer,
+        source=f,
+    )
+
+
+def _sines(f: str, cmd: dict[str, Any]) -> tuple[Sine, ...]:
+    """The ``[[commands.sine]]`` tables of ``cmd`` (from the file ``f``)."""
     sines = []
     raw_sines = cmd.get("sine", [])
     if not isinstance(raw_sines, list):
@@ -428,6 +447,11 @@ def _load_toml(path: Path) -> Scenario:
                 stop=_number(f"{where}.stop", s.get("stop", 1e300)),
             )
         )
+    return tuple(sines)
+
+
+def _noise(f: str, cmd: dict[str, Any]) -> tuple[np.ndarray, int]:
+    """``[commands.noise]`` of ``cmd`` (from the file ``f``): std per channel and seed."""
     noise_std = np.zeros(3)
     seed = 0
     if "noise" in cmd:
@@ -443,19 +467,7 @@ def _load_toml(path: Path) -> Scenario:
                 f"{f}: commands.noise.seed must be a non-negative integer, got {seed_v!r}"
             )
         seed = seed_v
-    return Scenario(
-        name=name,
-        description=description,
-        duration=duration,
-        times=arr[:, 0],
-        values=arr[:, 1:],
-        interp=interp,
-        sines=tuple(sines),
-        noise_std=noise_std,
-        noise_seed=seed,
-        initial_steer=initial_steer,
-        source=f,
-    )
+    return noise_std, seed
 
 
 def _pose(where: str, value: Any) -> tuple[float, ...]:
