@@ -220,6 +220,48 @@ def warm_up(ocp: OCP, platform: Platform, n: int) -> str:
     return ocp.solve(rest, zero, soft=False).status
 
 
+def closed_loop(platform: Platform, label: str, budget_ms: float, repeats: int) -> None:
+    """``simulate`` with the default and with variant ``label`` (IPOPT options and ``jit``),
+    alternating, ``repeats`` times each per scenario: controller step ms (run.solve_ms),
+    fallback share, and the largest difference of the controller's setpoints from the first
+    default run's (with an unlimited budget they must agree to the solver's tolerance)."""
+    var = VARIANTS[label]
+    if var.casadi or var.blas_threads is not None or set(var.spec) - {"jit"}:
+        raise SystemExit(f"--closed-loop takes IPOPT options and jit only; {label!r} has more")
+    print(
+        f"\nclosed loop, budget {budget_ms:g} ms, smoothed, jerk rows; "
+        f"load {os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"{'scenario':12} {'variant':25} {'p50':>6} {'p90':>6} {'p99':>6} {'max':>6} "
+        f"{'fallback':>8} {'dsteer':>7} {'dspeed':>7}"
+    )
+    for name in SCENARIOS:
+        _, cmds = load_scenario(ROOT / "problems" / name).sample(platform.dt)
+        ref: Any = None
+        for _ in range(repeats):
+            for lab in ("default", label):
+                v = VARIANTS[lab]
+                ctl = make_controller(
+                    "mpc",
+                    platform,
+                    jerk=True,
+                    budget_ms=budget_ms,
+                    options=dict(v.ipopt),
+                    jit=bool(v.spec.get("jit", False)),
+                )
+                run = simulate(platform, cmds, ctl, smoother=RuckigSmoother(platform))
+                if ref is None:
+                    ref = run
+                ds = float(np.max(np.abs(run.ctrl_steer - ref.ctrl_steer)))
+                dv = float(np.max(np.abs(run.ctrl_speed - ref.ctrl_speed)))
+                m = run.solve_ms
+                print(
+                    f"{name:12} {lab:25} {pct(m, 50):6.2f} {pct(m, 90):6.2f} {pct(m, 99):6.2f} "
+                    f"{np.max(m):6.1f} {100 * np.mean(run.mode == 1):7.1f}% {ds:7.0e} {dv:7.0e}"
+                )
+
+
 def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
@@ -234,7 +276,18 @@ def main() -> None:
     )
     ap.add_argument("--seed", type=int, default=0, help="seed of the interleaving order")
     ap.add_argument("--quick", action="store_true", help="60 steps, every 3rd, 4 variants")
+    ap.add_argument(
+        "--closed-loop",
+        metavar="VARIANT",
+        help="instead: simulate the default and VARIANT alternately (IPOPT options, jit)",
+    )
+    ap.add_argument("--budget", type=float, default=1e9, help="--closed-loop's budget, ms")
     args = ap.parse_args()
+    if args.closed_loop:
+        if args.closed_loop not in VARIANTS:
+            ap.error(f"unknown variant {args.closed_loop!r}; known: {', '.join(VARIANTS)}")
+        closed_loop(Platform.care_o_bot_3(), args.closed_loop, args.budget, max(1, args.repeats))
+        return
     if args.quick:
         args.steps, args.every = 60, 3
         args.variants = args.variants or ",".join(QUICK_VARIANTS)
