@@ -34,7 +34,7 @@ import numpy as np
 
 from icmplan import Platform
 from icmplan.controllers import make_controller
-from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPSpec
+from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPSpec, ipopt_receding
 from icmplan.scenario import load_scenario
 from icmplan.sim import simulate
 from icmplan.smoothing import RuckigSmoother
@@ -54,6 +54,10 @@ class Variant:
     casadi: dict[str, Any] = dataclasses.field(default_factory=dict)
     spec: dict[str, Any] = dataclasses.field(default_factory=dict)
     blas_threads: int | None = None
+    #: False: without ``ipopt_receding``'s options (mu driven to zero, the exact optimum).
+    receding: bool = True
+    #: The variant its setpoints and iterations are compared with.
+    ref: str = "default"
 
 
 def _ip(**kw: Any) -> Variant:
@@ -103,8 +107,13 @@ VARIANTS: dict[str, Variant] = {
     "fast_step+jit": Variant(ipopt={"fast_step_computation": "yes"}, spec={"jit": True}),
     "min_refinement=0+jit": Variant(ipopt={"min_refinement_steps": 0}, spec={"jit": True}),
 }
-#: Not in the default run (a second JIT build each): ask for them with --variants.
-EXTRA = ("fast_step+jit", "min_refinement=0+jit")
+VARIANTS["exact"] = Variant(receding=False, ref="exact")
+VARIANTS["exact+min_refinement=0"] = Variant(
+    ipopt={"min_refinement_steps": 0}, receding=False, ref="exact"
+)
+#: Not in the default run (a second JIT build each; the exact optimum, another problem): ask
+#: for them with --variants.
+EXTRA = ("fast_step+jit", "min_refinement=0+jit", "exact", "exact+min_refinement=0")
 #: Variants that change the solution by design (a fixed cost, not a candidate): no diff row.
 PROBES = ("max_iter=0", "max_iter=1")
 QUICK_VARIANTS = ("default", "max_iter=0", "calc_lam_p=False", "openblas_threads=1")
@@ -179,7 +188,9 @@ _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(WheelState))
 
 def build(base: OCPSpec, variant: Variant) -> OCP:
     """The MPC's OCP with the variant's options."""
-    spec = dataclasses.replace(base, options={**base.options, **variant.ipopt}, **variant.spec)
+    held = set() if variant.receding else set(ipopt_receding())
+    options = {k: v for k, v in base.options.items() if k not in held}
+    spec = dataclasses.replace(base, options={**options, **variant.ipopt}, **variant.spec)
     if not variant.casadi:
         return OCP(spec)
     ocp = OCP(spec, solver=False)
@@ -295,8 +306,9 @@ def main() -> None:
     unknown = [v for v in labels if v not in VARIANTS]
     if unknown:
         ap.error(f"unknown variants {unknown}; known: {', '.join(VARIANTS)}")
-    if "default" not in labels:
-        labels.insert(0, "default")
+    for need in ["default"] + [VARIANTS[v].ref for v in labels]:
+        if need not in labels:
+            labels.insert(0, need)
 
     p = Platform.care_o_bot_3()
     print(f"platform {p.name}, load average at start {os.getloadavg()[0]:.2f}")
@@ -384,36 +396,39 @@ def main() -> None:
         f"on {100 * same_loop:.0f} % of the solves."
     )
     print(
-        "ms = OCP.solve wall time (min over repeats); r50/r99 = p50/p99 over the default's; "
-        "paired = median over solves of ms / default's ms; ms/it = total ms / total "
-        "iterations; dset = max |first-node setpoint - default's| over the solves both "
-        "solved (rad, m/s); dit = solves whose iteration count differs from the default's\n"
+        "ms = OCP.solve wall time (min over repeats); r50/r99 = p50/p99 over the reference's "
+        "(the default; for exact+... 'exact'); paired = median over solves of ms / the "
+        "reference's ms; ms/it = total ms / total iterations; dset = max |first-node setpoint "
+        "- the reference's| over the solves both solved (rad, m/s); dit = solves whose "
+        "iteration count differs from the reference's\n"
     )
     print(
         f"{'variant':25} {'p50':>6} {'p90':>6} {'p99':>6} {'max':>6} {'r50':>5} {'r99':>5} "
         f"{'paired':>6} {'ms/it':>5} {'it50':>4} {'it99':>4} {'itsum':>5} {'fail':>4} "
         f"{'dset':>7} {'dit':>4} {'build':>5}"
     )
-    m0, q0 = pct(ms[ref], 50), pct(ms[ref], 99)
+    m0 = pct(ms[ref], 50)
     worst: list[str] = []
     for lab in labels:
         m = ms[lab]
-        both = ok[lab] & ok[ref]  # a failed solve's iterate is wherever IPOPT stopped
-        dev = np.max(np.abs(first[lab] - first[ref]), axis=1)
+        rv = VARIANTS[lab].ref
+        both = ok[lab] & ok[rv]  # a failed solve's iterate is wherever IPOPT stopped
+        dev = np.max(np.abs(first[lab] - first[rv]), axis=1)
         d = float(np.max(dev[both], initial=0.0))
         if d > 1e-8 and lab not in PROBES:
             k = int(np.argmax(np.where(both, dev, -1.0)))
             worst.append(
-                f"  {lab}: {d:.1e} at {sample[k].scenario} step {sample[k].step} "
+                f"  {lab} (vs {rv}): {d:.1e} at {sample[k].scenario} step {sample[k].step} "
                 f"({'soft' if sample[k].soft else 'hard'}; iterations {its[lab][k]} vs "
-                f"{its[ref][k]}); solves over 1e-8: {int(np.sum(dev[both] > 1e-8))}"
+                f"{its[rv][k]}); solves over 1e-8: {int(np.sum(dev[both] > 1e-8))}"
             )
-        dit = int(np.sum(its[lab] != its[ref]))
+        dit = int(np.sum(its[lab] != its[rv]))
         probe = lab in PROBES
         per_it = float(np.sum(m) / max(1, int(np.sum(its[lab]))))
         print(
             f"{lab:25} {pct(m, 50):6.2f} {pct(m, 90):6.2f} {pct(m, 99):6.2f} {np.max(m):6.1f} "
-            f"{pct(m, 50) / m0:5.2f} {pct(m, 99) / q0:5.2f} {np.median(m / ms[ref]):6.3f} "
+            f"{pct(m, 50) / pct(ms[rv], 50):5.2f} {pct(m, 99) / pct(ms[rv], 99):5.2f} "
+            f"{np.median(m / ms[rv]):6.3f} "
             f"{'-' if probe else f'{per_it:.2f}':>5} {pct(its[lab], 50):4.0f} "
             f"{pct(its[lab], 99):4.0f} {int(its[lab].sum()):5d} {int(np.sum(~ok[lab])):4d} "
             f"{'-' if probe else f'{d:.0e}':>7} {'-' if probe else str(dit):>4} "
