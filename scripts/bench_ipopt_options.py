@@ -116,7 +116,7 @@ VARIANTS["exact+min_refinement=0"] = Variant(
 EXTRA = ("fast_step+jit", "min_refinement=0+jit", "exact", "exact+min_refinement=0")
 #: Variants that change the solution by design (a fixed cost, not a candidate): no diff row.
 PROBES = ("max_iter=0", "max_iter=1")
-QUICK_VARIANTS = ("default", "max_iter=0", "calc_lam_p=False", "openblas_threads=1")
+QUICK_VARIANTS = ("default", "max_iter=0", "min_refinement_steps=0", "openblas_threads=1")
 
 
 @dataclasses.dataclass(frozen=True)
