@@ -86,15 +86,18 @@ exactly, so the smoother's own output is the state Ruckig needs.
 
 Setpoints within the limits
 ---------------------------
-A setpoint whose finite differences from the previous outputs are within every limit
-(steering rate, acceleration and jerk; drive speed with the motor bound, acceleration and
-jerk -- the differences the wheel modules execute and the run file checks) is passed on
-unchanged (``SmoothingSettings.pass_within``, counted as ``stats.passed``). Ruckig's
-continuous-time plan would reshape such a stream wherever its samples need more jerk between
-them than their differences show, the controller would replan from the lagging wheels, and
-the loop would chatter; a controller that plans within the jerk limits itself (the MPC) thus
-reaches its wheels as planned. Ruckig takes over from the parabola through the last outputs
-(:meth:`RuckigSmoother._pass`) at the first setpoint beyond a limit.
+A setpoint its controller planned from the measured state within every limit (marked
+``info[WITHIN_LIMITS]``: the MPC with its jerk rows) whose finite differences from the
+previous outputs are within every limit (steering rate, acceleration and jerk; drive speed with
+the motor bound, acceleration and jerk -- the differences the wheel modules execute and the run
+file checks) is passed on unchanged (``SmoothingSettings.pass_within``, counted as
+``stats.passed``). Ruckig's continuous-time plan would reshape such a stream wherever its
+samples need more jerk between them than their differences show, the controller would replan
+from the lagging wheels, and the loop would chatter; the MPC thus reaches its wheels as
+planned. Ruckig takes over from the parabola through the last outputs
+(:meth:`RuckigSmoother._pass`) at the first setpoint beyond a limit. Streams of controllers
+that do not plan from the wheels (the baselines) always go through Ruckig: passed on whenever
+they happen to fit, they snapped to the raw stream in one step and chattered.
 """
 
 from __future__ import annotations
@@ -110,7 +113,7 @@ import ruckig
 from icmplan.kinematics import estimate_twist, flip_icm, twist_to_icm
 from icmplan.limits import clip_setpoints
 from icmplan.platform import Platform
-from icmplan.state import Setpoint, WheelState
+from icmplan.state import WITHIN_LIMITS, Setpoint, WheelState
 
 __all__ = [
     "STEP_MS_WINDOW",
@@ -190,9 +193,10 @@ class SmoothingSettings:
         When the one-period plan does not land on the raw setpoint, also try the plan towards
         the raw angles at rest and keep the nearer next state (default True).
     pass_within : bool
-        Pass a setpoint on unchanged when its finite differences from the previous output are
-        within every limit (default True; see "Setpoints within the limits" in the module
-        docstring). False gives every setpoint to Ruckig.
+        Pass a setpoint its controller planned within the limits (``info[WITHIN_LIMITS]``)
+        on unchanged when its finite differences from the previous output are within every
+        limit (default True; see "Setpoints within the limits" in the module docstring).
+        False gives every setpoint to Ruckig.
     """
 
     synchronize: Synchronize = "time"
@@ -599,7 +603,11 @@ class RuckigSmoother:
                 max(abs(a - b) for a, b in zip(steer, last, strict=True)) / self._dt,
                 max(map(abs, speed)),
             )
-            if self.settings_.pass_within and self._within(steer, speed):
+            if (
+                self.settings_.pass_within
+                and setpoint.info.get(WITHIN_LIMITS, False)
+                and self._within(steer, speed)
+            ):
                 self._pass(steer, speed)
                 result, duration = "passed", 0.0
             else:

@@ -14,7 +14,12 @@ import numpy as np
 
 from icmplan.platform import Platform
 
-__all__ = ["Mode", "Setpoint", "WheelState"]
+__all__ = ["WITHIN_LIMITS", "Mode", "Setpoint", "WheelState"]
+
+#: ``Setpoint.info`` key: True when the controller planned the setpoint from the measured state
+#: within every limit the smoother knows, jerk included (the MPC with its jerk rows); the
+#: smoother then passes it on unchanged if its finite differences check out.
+WITHIN_LIMITS = "within_limits"
 
 
 class Mode(enum.IntEnum):
@@ -71,7 +76,8 @@ class Setpoint:
     solve_ms : float
         Compute time of this step, ms (the simulator measures it if the controller leaves 0).
     info : dict
-        Free-form diagnostics (solver status, iterations, ...), not stored in the run file.
+        Free-form diagnostics (solver status, iterations, ...), not stored in the run file;
+        :data:`WITHIN_LIMITS` is the one key another module reads.
     """
 
     steer: np.ndarray

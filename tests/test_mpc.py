@@ -10,7 +10,7 @@ import pytest
 from icmplan import Platform
 from icmplan.controllers import make_controller
 from icmplan.controllers.base import Mode, WheelState
-from icmplan.controllers.mpc import MPCController, MPCSettings
+from icmplan.controllers.mpc import MPC_WEIGHTS, MPCController, MPCSettings
 from icmplan.errors import InputError
 from icmplan.runfile import summarize
 from icmplan.sim import simulate
@@ -188,7 +188,7 @@ def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Pl
 
 def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) -> None:
     s = MPCSettings(weights={"track": 2.0})
-    assert s.weights.track == 2.0 and s.weights.steer_accel == 3e-3  # over MPC_WEIGHTS
+    assert s.weights.track == 2.0 and s.weights.steer_accel == MPC_WEIGHTS.steer_accel != 1e-6
     for bad in (
         {"weights": {"track": -1.0}},
         {"weights": {"track": float("nan")}},

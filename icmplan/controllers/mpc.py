@@ -65,7 +65,7 @@ from icmplan.ocp import (
     ipopt_receding,
 )
 from icmplan.platform import Platform
-from icmplan.state import Mode, Setpoint, WheelState
+from icmplan.state import WITHIN_LIMITS, Mode, Setpoint, WheelState
 
 __all__ = ["MPC_WEIGHTS", "SOLVERS", "MPCController", "MPCSettings", "MPCSolver", "Prediction"]
 
@@ -78,12 +78,12 @@ _PREDICTIONS = ("hold", "extrapolate")
 _TERMINALS = ("none", "steer_stop", "rest")
 _PARAMETRISATIONS = ("unit", "spherical")
 
-#: The MPC's cost weights: the OCP's, with the steering-acceleration weight 3e-3 (a nearly
-#: bang-bang optimum moves a lot per step and overran the budget at 5x slower steering;
-#: notes/mpc.md, fourth session) and node 0's tracking weighted 30x (the command answered in
-#: the period it is given, not traded against the plan's regularisers: slalom without preview
-#: 0.0080 -> 0.0020 m/s RMS; notes/mpc.md, fifth session).
-MPC_WEIGHTS = Weights(steer_accel=3e-3, track_first=30.0)
+#: The MPC's cost weights: tracking, node 0's weighted 30x (the command answered in the period
+#: it is given); no steering-rate and next to no acceleration penalties (the jerk rows keep
+#: the plan smooth, and those penalties traded tracking for smaller rates, most at tight
+#: steering limits); the lateral term on a moving wheel's steering, which settles the 90° step
+#: (notes/mpc.md, seventh session).
+MPC_WEIGHTS = Weights(steer_accel=1e-5, steer_rate=0.0, lateral=3e-2, track_first=30.0)
 
 #: Relative tolerance on the limits when checking the optimiser's first node; beyond it the step
 #: is treated as a solver failure (the run file's violation threshold is 1e-6).
@@ -109,6 +109,9 @@ _PROJECT_TOL = 1e-5
 #: Up to this (rad, m/s) from its ICM, the first node of a solve stopped at its time limit
 #: leaves the next solve hard (MPCController._near_iterate).
 _NEAR_TOL = 1e-3
+#: A command changing faster than this many times the drive acceleration (scaled twist, m/s²)
+#: is a jump: ``predict="extrapolate"`` holds it.
+_JUMP = 2.0
 
 
 @dataclass
@@ -219,8 +222,9 @@ class MPCSettings:
         Use the previewed commands the simulator gives (``icmplan sim --preview`` or
         ``--reference``). Off by default: a command stream's future is unknown on a robot.
     predict : "hold" | "extrapolate"
-        Without preview: the command held over the horizon, or extrapolated along its recent
-        rate of change, decaying with ``predict_tau``.
+        Without preview: the command held over the horizon, or (the default) extrapolated
+        along its recent rate of change, decaying with ``predict_tau``; a jump (faster than
+        twice the drive acceleration) is held.
     predict_tau : float
         Decay time of the extrapolated rate, s.
     weights : Weights or dict
@@ -261,8 +265,8 @@ class MPCSettings:
     budget_clock: Literal["wall", "cpu"] = "wall"
     jit: bool = False
     preview: bool = False
-    predict: Prediction = "hold"
-    predict_tau: float = 0.1
+    predict: Prediction = "extrapolate"
+    predict_tau: float = 0.3
     weights: Weights = MPC_WEIGHTS
     deadline: bool = True
     jerk: bool = True
@@ -270,8 +274,8 @@ class MPCSettings:
     lateral_accel: float | None = None
     terminal: Terminal = "none"
     parametrisation: Parametrisation = "unit"
-    deadband: float = 0.01
-    deadband_exit: float = 0.02
+    deadband: float = 0.005
+    deadband_exit: float = 0.01
     barrier: float | None = 1e-4
     options: Mapping[str, Any] = field(default_factory=dict)
     pid: Mapping[str, Any] = field(default_factory=dict)
@@ -512,6 +516,7 @@ class MPCController:
             "code": res.code.value,
             "iterations": res.iterations,
             "solve_ms": res.solve_ms,
+            WITHIN_LIMITS: self.ocp.spec.jerk,
         }
         return Setpoint(steer, speed, icm, Mode.OPTIMISER, ms, info)
 
@@ -626,6 +631,7 @@ class MPCController:
             steer, speed, icm = sp.steer, sp.speed, sp.icm
             info["fallback"] = "pid"
         self._sent = (steer, speed)
+        info[WITHIN_LIMITS] = self.ocp.spec.jerk  # clipped with the jerk windows too
         ms = (time.perf_counter() - t0) * 1e3
         return Setpoint(steer, speed, icm, Mode.FALLBACK, ms, info)
 
@@ -694,8 +700,14 @@ class MPCController:
         dt = self.platform.dt
         if self._last_cmd is not None:
             self._cmd_rate = (c - self._last_cmd) / dt
+            # A jump is not a rate: a command that changes faster than the base can follow
+            # (scaled, beyond _JUMP times the drive acceleration) is held, not extrapolated.
+            jump = np.linalg.norm(self._cmd_rate * np.array([1.0, 1.0, self.platform.d_max]))
+            if not jump <= _JUMP * self.platform.limits.drive_accel:
+                self._cmd_rate = np.zeros(3)
         self._last_cmd = c.copy()
-        if preview is not None and self.config.preview and len(preview) > 0:
+        previewed = preview is not None and self.config.preview and len(preview) > 0
+        if previewed:
             rows = np.asarray(preview, dtype=float).reshape(-1, 3)[:n].copy()
             rows[0] = c
             if len(rows) < n:
@@ -721,6 +733,8 @@ class MPCController:
         small = mag < (cfg.deadband_exit if self._hold else cfg.deadband)
         if self._hold:
             small[0] = True
+            if not previewed:  # noise is not extrapolated out of the deadband
+                small[:] = True
         rows[small] = 0.0
         return rows
 
