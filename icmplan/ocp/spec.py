@@ -111,6 +111,10 @@ def ipopt_receding(barrier: float = 1e-4) -> dict[str, Any]:
         "warm_start_slack_bound_push": push,
         "warm_start_slack_bound_frac": push,
         "warm_start_mult_bound_push": push,
+        # No mandatory iterative-refinement step per iteration (IPOPT still refines when the
+        # residual ratio asks for it): 0.86-0.90x the time per solve, the same iterates to
+        # 4e-11 on 1100 replayed closed-loop solves (notes/ipopt-options.md).
+        "min_refinement_steps": 0,
     }
 
 
