@@ -557,6 +557,36 @@ def test_a_second_tracking_run_loads_its_solver_from_the_cache(tmp_path: Path) -
     assert third.success and third.info["cached"] is False
 
 
+def test_fatrop_tracks_as_ipopt_does_in_windows() -> None:
+    # The same NLP on the OCP's stage structure (fatrop): a plan that passes the independent
+    # check, with IPOPT's tracking, over windows that share one build.
+    from icmplan.planner import tracking
+
+    cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    ref = plan_commands(COB, cmd, window=60, lookahead=25)
+    before = tracking.BUILDS
+    fat = plan_commands(COB, cmd, window=60, lookahead=25, solver="fatrop")
+    assert fat.success, fat.message
+    assert tracking.BUILDS - before == 1 and fat.info["windows"] == 4
+    s = fat.summary()
+    assert s["violations"] == 0 and s["execution_error"] <= 1e-9
+    assert fat.run is not None and fat.run.meta["controller"]["settings"]["solver"] == "fatrop"
+    assert s["tracking_rms"] == pytest.approx(ref.summary()["tracking_rms"], rel=0.02, abs=1e-5)
+
+
+def test_tracking_solvers_are_separate_cache_entries(tmp_path: Path) -> None:
+    cmd = step_command(40, 20, (0.3, 0.0, 0.0), (0.3, 0.0, 0.4))
+    a = plan_commands(COB, cmd, cache=tmp_path, solver="fatrop")
+    b = plan_commands(COB, cmd, cache=tmp_path)  # the IPOPT default: not fatrop's entry
+    c = plan_commands(COB, cmd, cache=tmp_path, solver="fatrop")
+    assert a.success and b.success and c.success
+    assert a.info["cached"] is False and b.info["cached"] is False
+    assert c.info["cached"] is True
+    assert len(list(tmp_path.glob("track-*.casadi"))) == 2
+    with pytest.raises(InputError, match="tracking solver"):
+        plan_commands(COB, cmd, solver="sqpmethod")  # type: ignore[arg-type]
+
+
 def test_plan_dispatches_on_the_scenario() -> None:
     sc = Scenario(
         name="cmd",

@@ -241,7 +241,12 @@ class PoseNLP:
         """Build the solver; return it with the index and bound arrays (see the class)."""
         p, n, m, free_start = self.platform, self.n, self.n_targets, self.free_start
         w = p.n_wheels
-        ocp = OCP(OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0))
+        # Only the OCP's NLP is used: solver=False skips building its own nlpsol (~3.5 s of
+        # CPU of a cold p2p_park plan, 18.0 -> 14.4 s; notes/planner.md).
+        ocp = OCP(
+            OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0),
+            solver=False,
+        )
         lay = ocp.layout
         x = ca.SX.sym("x", lay.n_x)
         q = ca.SX.sym("pose", 3, n)

@@ -37,13 +37,13 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from icmplan.errors import InputError
 from icmplan.kinematics import clamp_command
-from icmplan.ocp import IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
+from icmplan.ocp import FATROP_DEFAULTS, IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
 from icmplan.planner.cache import SolverCache, as_cache
 from icmplan.planner.check import check_plan
 from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
@@ -51,7 +51,16 @@ from icmplan.platform import Platform
 from icmplan.runfile import count_flips
 from icmplan.state import WheelState
 
-__all__ = ["LOOKAHEAD", "TRACK_FLOOR", "TRACK_WEIGHTS", "WINDOW", "plan_commands", "track_ocp"]
+__all__ = [
+    "LOOKAHEAD",
+    "TRACK_FLOOR",
+    "TRACK_SOLVER",
+    "TRACK_WEIGHTS",
+    "WINDOW",
+    "TrackSolver",
+    "plan_commands",
+    "track_ocp",
+]
 
 #: Default window and lookahead of long scenarios, steps (see the module docstring). 350/150
 #: solves a 300 s command 3.2x faster but tracks it 7 % worse (notes/planner.md), and the
@@ -74,6 +83,14 @@ TRACK_WEIGHTS = Weights(
 #: of the easy windows but made windows at the stops land in poorer local optima (300 s bench
 #: command: RMS 0.0037 vs 0.0026 at 350/150; ``notes/planner.md``), so they are off.
 _TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+#: fatrop options of command tracking (over the OCP's ``FATROP_DEFAULTS``).
+_TRACK_FATROP: Mapping[str, Any] = {"max_iter": 1000}
+
+#: Solvers of the tracking NLP: IPOPT (with MUMPS; the reference) or fatrop (a Riccati
+#: recursion on the OCP's stage structure: the same optima, fewer seconds per iteration).
+TrackSolver = Literal["ipopt", "fatrop"]
+#: The default solver of command tracking (see :func:`plan_commands`).
+TRACK_SOLVER: TrackSolver = "ipopt"
 
 
 #: Number of tracking solvers built (``nlpsol`` calls) in this process: one per plan and
@@ -87,6 +104,7 @@ def track_ocp(
     weights: Weights,
     options: Mapping[str, Any],
     cache: SolverCache | None = None,
+    solver: TrackSolver = "ipopt",
 ) -> tuple[OCP, bool]:
     """The tracking OCP of ``horizon`` nodes, its solver loaded from ``cache`` when an entry
     of this structure is there (else built, and stored); and whether it was a hit.
@@ -96,11 +114,14 @@ def track_ocp(
     parameters and the initial point. On a hit neither the ``nlpsol`` nor the symbolic OCP is
     built: the layout comes from the stored bounds (:meth:`OCP.bounds`)."""
     global BUILDS
+    if solver not in ("ipopt", "fatrop"):
+        raise InputError(f"plan: unknown tracking solver {solver!r} (ipopt, fatrop)")
     spec = OCPSpec(
         platform,
         horizon=horizon,
         weights=weights,
-        options={**_TRACK_IPOPT, **options},
+        solver=solver,
+        options={**(_TRACK_IPOPT if solver == "ipopt" else _TRACK_FATROP), **options},
         track_floor=TRACK_FLOOR,
     )
     key = ""
@@ -110,7 +131,10 @@ def track_ocp(
             {
                 "platform": platform.to_dict(),
                 "spec": spec.to_dict(),
-                "ipopt": {**IPOPT_DEFAULTS, **spec.options},
+                "solver": {
+                    **(IPOPT_DEFAULTS if solver == "ipopt" else FATROP_DEFAULTS),
+                    **spec.options,
+                },
             },
         )
         t0 = time.perf_counter()
@@ -207,6 +231,7 @@ def plan_commands(
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
     cache: SolverCache | str | Path | None = None,
+    solver: TrackSolver | None = None,
 ) -> PlanResult:
     """Track a whole command profile with the future known (see the module docstring). (Long
     by its documentation and the window loop, kept in one place so the state carried from one
@@ -228,6 +253,9 @@ def plan_commands(
     cache : SolverCache, path or None
         Keep the built tracking solver on disk (keyed by its structure: platform, window
         size, weights, options) for the next run; None builds it.
+    solver : "ipopt", "fatrop" or None
+        The NLP solver of the windows (None: :data:`TRACK_SOLVER`); ``options`` are that
+        solver's.
 
     Returns
     -------
@@ -242,7 +270,8 @@ def plan_commands(
     horizon = min(n, window)
     keep = horizon if n <= window else window - lookahead
     n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
-    ocp, cached = track_ocp(platform, horizon, weights, options, as_cache(cache))
+    solver = solver or TRACK_SOLVER
+    ocp, cached = track_ocp(platform, horizon, weights, options, as_cache(cache), solver)
     state = WheelState.at_rest(platform, steer0)
     chunks: list[tuple[OCPResult, int]] = []
     guess: Guess | None = None
@@ -305,6 +334,7 @@ def plan_commands(
         "track_floor": TRACK_FLOOR,
         "weights": asdict(weights),
         "options": options,
+        "solver": solver,
     }
     totals.update(solve_time=solve_s, iterations=iters, solves=tries)
     out = _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
