@@ -1,16 +1,18 @@
 """Benchmark of the offline planner (icmplan.planner): prints numbers, asserts nothing.
 
 1. Pose to pose, every bundled ``[poses]`` task: the free-time method with an empty solver
-   cache and then warm (median of ``--repeats``), against bisection on the number of steps (the
-   method of earlier versions); the straight move against the analytic bang-bang time.
+   cache and then warm (median of ``--repeats``), the same with the earlier IPOPT setting
+   (``PLAN_IPOPT_BEFORE``, warm) and bisection on the number of steps (the method of earlier
+   versions), all in the same run; the straight move against the analytic bang-bang time.
 2. Command tracking: the plan against the closed-loop MPC (no smoothing on either) on
    ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
    command of constant forward speed, oscillating rotation and sideways drift, with stops):
-   the default windows with an empty solver cache, then warm (median of ``--repeats``), and
-   the old setting (``--old-window``, ``--old-lookahead``) in the same run for comparison
-   (not at 300 s unless ``--full``). The load average is printed before and after each row:
-   the machine is shared.
+   the default windows with an empty solver cache, then warm (median of ``--repeats``), for
+   each solver of ``--solvers`` (IPOPT, the earlier path, and fatrop) in the same run; with
+   ``--old``, also the window setting ``--old-window``/``--old-lookahead`` (not at 300 s unless
+   ``--full``). Each row prints wall and CPU seconds (the CPU time of this process: less
+   sensitive to the other jobs of a shared machine) and the load average before and after.
 
 Usage::
 
@@ -28,12 +30,14 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from icmplan.controllers import make_controller
 from icmplan.planner import PlanResult, bang_bang_time, plan_commands, plan_poses
-from icmplan.planner.tracking import LOOKAHEAD, WINDOW
+from icmplan.planner.pose_nlp import PLAN_IPOPT_BEFORE
+from icmplan.planner.tracking import LOOKAHEAD, TRACK_SOLVER, WINDOW
 from icmplan.platform import Platform
 from icmplan.runfile import summarize
 from icmplan.scenario import PoseTask, Scenario, Sine, load_scenario
@@ -83,34 +87,40 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
     against the analytic bang-bang time."""
     print("== pose to pose (minimum time): free time vs bisection")
     lim = p.limits
+    cases: list[tuple[str, PoseTask, Any]] = []
     if quick:
         cases = [("translate 0.3 m", PoseTask((0.0, 0.0, 0.0), (0.3, 0.0, 0.0)), 0.0)]
     else:
-        cases = []
         for path in sorted((ROOT / "problems").glob("*.toml")):
             sc = load_scenario(path)
             if sc.poses is not None:
                 cases.append((path.stem, sc.poses, sc.initial_steer))
     with tempfile.TemporaryDirectory(prefix="icmplan_bench_cache_") as tmp:
         for label, task, steer in cases:
-            runs = []
-            for i in range(1 + repeats):  # the first with an empty cache
-                t0 = time.perf_counter()
-                res = plan_poses(p, task, initial_steer=steer, cache=tmp)
-                runs.append((time.perf_counter() - t0, res))
-                if i == 0:
-                    _pose_line(f"{label} free time, cold cache", res, runs[0][0])
-            if repeats:
-                warm = [w for w, _ in runs[1:]]
-                res = runs[-1][1]
-                _pose_line(
-                    f"{label} free time, warm cache (median of {repeats})",
-                    res,
-                    float(np.median(warm)),
-                )
-            t0 = time.perf_counter()
+            for setting, opts in (("now", None), ("before", PLAN_IPOPT_BEFORE)):
+                runs = []
+                for i in range(1 + repeats):  # the first with an empty cache
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    res = plan_poses(p, task, initial_steer=steer, cache=tmp, options=opts)
+                    runs.append((time.perf_counter() - t0, time.process_time() - c0, res))
+                    if i == 0:
+                        _pose_line(f"{label} free time ({setting}), cold cache", res, *runs[0][:2])
+                if setting == "now":
+                    now = runs[-1][2]
+                if repeats:
+                    res = runs[-1][2]
+                    _pose_line(
+                        f"{label} free time ({setting}), warm cache (median of {repeats})",
+                        res,
+                        float(np.median([r[0] for r in runs[1:]])),
+                        float(np.median([r[1] for r in runs[1:]])),
+                    )
+            res = now
+            t0, c0 = time.perf_counter(), time.process_time()
             bis = plan_poses(p, task, initial_steer=steer, free_time=False)
-            _pose_line(f"{label} bisection", bis, time.perf_counter() - t0)
+            _pose_line(
+                f"{label} bisection", bis, time.perf_counter() - t0, time.process_time() - c0
+            )
             d = float(np.hypot(task.goal[0] - task.start[0], task.goal[1] - task.start[1]))
             if task.goal[2] == task.start[2] and not task.obstacles and not task.via:
                 t_bb = bang_bang_time(d, lim.drive_speed, lim.drive_accel)
@@ -124,14 +134,14 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
     print(f"  peak RSS {peak_rss_mb():.0f} MB")
 
 
-def _pose_line(label: str, res: PlanResult, wall: float) -> None:
+def _pose_line(label: str, res: PlanResult, wall: float, cpu: float) -> None:
     s = res.summary()
     print(
         f"  {label}: duration {res.duration:.3f} s (baseline {res.baseline_duration:.3f} s), "
         f"{res.info.get('method')}, violations {s.get('violations')}, goal error "
         f"{s.get('goal_error_m', 0) * 1e3:.2g} mm / {s.get('goal_error_rad', 0) * 1e3:.2g} mrad;"
         f" {res.solves} solves, {res.iterations} iterations, build {res.build_time:.1f} s, "
-        f"solve {res.solve_time:.1f} s, wall {wall:.1f} s"
+        f"solve {res.solve_time:.1f} s, wall {wall:.1f} s, CPU {cpu:.1f} s, load {load()}"
     )
 
 
@@ -171,49 +181,66 @@ OLD_OPTIONS = {"warm_start_init_point": "no", "mu_init": 0.1}
 
 
 def timing_section(
-    p: Platform, quick: bool, full: bool, window: int, lookahead: int, repeats: int, old: tuple
+    p: Platform,
+    quick: bool,
+    full: bool,
+    window: int,
+    lookahead: int,
+    repeats: int,
+    old: tuple[int, int] | None,
+    solvers: list[str],
 ) -> None:
     print(
-        f"== solve times of command tracking at 50 Hz (window {window} steps, "
-        f"lookahead {lookahead}; old setting {old[0]}/{old[1]})"
+        f"== solve times of command tracking at 50 Hz (window {window} steps, lookahead "
+        f"{lookahead}; solvers {', '.join(solvers)}; default {TRACK_SOLVER})"
     )
     durations = [2.0, 4.0] if quick else [10.0, 60.0, 300.0]
     for dur in durations:
-        with tempfile.TemporaryDirectory() as cache:  # empty for each duration's first row
-            sc = long_command(dur)
-            _, cmd = sc.sample(p.dt)
-            runs: list[tuple[str, int, int, str | None]] = [
-                ("cold cache", window, lookahead, cache)
-            ]
-            runs += [("warm cache", window, lookahead, cache)] * max(repeats, 1)
-            if full or dur < 300.0:
-                runs.append(("old setting (cold starts), no cache", old[0], old[1], None))
-            warm: list[float] = []
-            for label, w, la, c in runs:
-                l0 = load()
-                t0 = time.perf_counter()
-                res = plan_commands(
-                    p,
-                    cmd,
-                    scenario=sc.name,
-                    window=w,
-                    lookahead=la,
-                    cache=c,
-                    options=OLD_OPTIONS if label.startswith("old") else None,
-                )
-                wall = time.perf_counter() - t0
-                s = res.summary()
-                if label == "warm cache":
-                    warm.append(wall)
-                print(
-                    f"  {dur:g} s ({len(cmd)} steps), {label} ({w}/{la}): {res.status}, "
-                    f"{s.get('windows', 0)} windows, {res.iterations} iterations, build "
-                    f"{res.build_time:.1f} s, solve {res.solve_time:.1f} s, wall {wall:.1f} s, "
-                    f"tracking_rms {s.get('tracking_rms', np.nan):.5f} m/s, violations "
-                    f"{s.get('violations')}, peak RSS {peak_rss_mb():.0f} MB, load {l0}->{load()}"
-                )
-            if warm:
-                print(f"  {dur:g} s: warm-cache wall median {statistics.median(warm):.1f} s")
+        sc = long_command(dur)
+        _, cmd = sc.sample(p.dt)
+        for solver in solvers:
+            with tempfile.TemporaryDirectory() as cache:  # empty for each solver's first row
+                runs: list[tuple[str, int, int, str | None]] = [
+                    ("cold cache", window, lookahead, cache)
+                ]
+                runs += [("warm cache", window, lookahead, cache)] * max(repeats, 1)
+                if old is not None and (full or dur < 300.0):
+                    runs.append(("old windows, cold starts, no cache", old[0], old[1], None))
+                warm: list[tuple[float, float]] = []
+                for label, w, la, c in runs:
+                    l0 = load()
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    res = plan_commands(
+                        p,
+                        cmd,
+                        scenario=sc.name,
+                        window=w,
+                        lookahead=la,
+                        cache=c,
+                        solver=solver,  # type: ignore[arg-type]
+                        options=OLD_OPTIONS
+                        if label.startswith("old") and solver == "ipopt"
+                        else None,
+                    )
+                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                    s = res.summary()
+                    if label == "warm cache":
+                        warm.append((wall, cpu))
+                    print(
+                        f"  {dur:g} s ({len(cmd)} steps), {solver}, {label} ({w}/{la}): "
+                        f"{res.status}, {s.get('windows', 0)} windows, {res.iterations} "
+                        f"iterations, build {res.build_time:.1f} s, solve {res.solve_time:.1f} s,"
+                        f" wall {wall:.1f} s, CPU {cpu:.1f} s, tracking_rms "
+                        f"{s.get('tracking_rms', np.nan):.5f} m/s, violations "
+                        f"{s.get('violations')}, peak RSS {peak_rss_mb():.0f} MB, "
+                        f"load {l0}->{load()}"
+                    )
+                if warm:
+                    print(
+                        f"  {dur:g} s, {solver}: warm-cache median wall "
+                        f"{statistics.median(w for w, _ in warm):.1f} s, CPU "
+                        f"{statistics.median(c for _, c in warm):.1f} s"
+                    )
     if full and not quick:
         sc = long_command(60.0)
         _, cmd = sc.sample(p.dt)
@@ -237,8 +264,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="warm-cache runs per pose task (median)")
     ap.add_argument("--window", type=int, default=WINDOW, help="window of long scenarios, steps")
     ap.add_argument("--lookahead", type=int, default=LOOKAHEAD, help="lookahead of a window")
-    ap.add_argument("--old-window", type=int, default=600, help="window to compare with")
-    ap.add_argument("--old-lookahead", type=int, default=250, help="lookahead to compare with")
+    ap.add_argument("--old", action="store_true", help="also the old window setting")
+    ap.add_argument("--old-window", type=int, default=350, help="window to compare with")
+    ap.add_argument("--old-lookahead", type=int, default=150, help="lookahead to compare with")
+    ap.add_argument(
+        "--solvers",
+        default="ipopt,fatrop",
+        help="tracking solvers to compare in the same run (comma-separated)",
+    )
     args = ap.parse_args()
     p = Platform.care_o_bot_3()
     if args.only in (None, "pose"):
@@ -246,8 +279,11 @@ def main() -> None:
     if args.only in (None, "track"):
         tracking_section(p, args.quick)
     if args.only in (None, "time"):
-        old = (args.old_window, args.old_lookahead)
-        timing_section(p, args.quick, args.full, args.window, args.lookahead, args.repeats, old)
+        old = (args.old_window, args.old_lookahead) if args.old else None
+        solvers = [s for s in args.solvers.split(",") if s]
+        timing_section(
+            p, args.quick, args.full, args.window, args.lookahead, args.repeats, old, solvers
+        )
 
 
 if __name__ == "__main__":
