@@ -1,9 +1,10 @@
 """Benchmark of the offline planner (icmplan.planner): prints numbers, asserts nothing.
 
 1. Pose to pose, every bundled ``[poses]`` task: the free-time method with an empty solver
-   cache and then warm (median of ``--repeats``), the same with the earlier IPOPT setting
-   (``PLAN_IPOPT_BEFORE``, warm) and bisection on the number of steps (the method of earlier
-   versions), all in the same run; the straight move against the analytic bang-bang time.
+   cache and then warm (median of ``--repeats``), the same without IPOPT's scaling
+   (``PLAN_IPOPT_NO_SCALING``: tried, not the default) and bisection on the number of steps
+   (the method of earlier versions), all in the same run; the straight move against the
+   analytic bang-bang time.
 2. Command tracking: the plan against the closed-loop MPC (no smoothing on either) on
    ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
@@ -36,7 +37,7 @@ import numpy as np
 
 from icmplan.controllers import make_controller
 from icmplan.planner import PlanResult, bang_bang_time, plan_commands, plan_poses
-from icmplan.planner.pose_nlp import PLAN_IPOPT_BEFORE
+from icmplan.planner.pose_nlp import PLAN_IPOPT_NO_SCALING
 from icmplan.planner.tracking import LOOKAHEAD, TRACK_SOLVER, WINDOW
 from icmplan.platform import Platform
 from icmplan.runfile import summarize
@@ -97,7 +98,7 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
                 cases.append((path.stem, sc.poses, sc.initial_steer))
     with tempfile.TemporaryDirectory(prefix="icmplan_bench_cache_") as tmp:
         for label, task, steer in cases:
-            for setting, opts in (("now", None), ("before", PLAN_IPOPT_BEFORE)):
+            for setting, opts in (("default", None), ("no scaling", PLAN_IPOPT_NO_SCALING)):
                 runs = []
                 for i in range(1 + repeats):  # the first with an empty cache
                     t0, c0 = time.perf_counter(), time.process_time()
@@ -105,7 +106,7 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
                     runs.append((time.perf_counter() - t0, time.process_time() - c0, res))
                     if i == 0:
                         _pose_line(f"{label} free time ({setting}), cold cache", res, *runs[0][:2])
-                if setting == "now":
+                if setting == "default":
                     now = runs[-1][2]
                 if repeats:
                     res = runs[-1][2]

@@ -26,7 +26,7 @@ from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
 from icmplan.state import WheelState
 
-__all__ = ["BOX_EPS", "PLAN_IPOPT_BEFORE", "POSE_WEIGHTS", "SLACK_WEIGHT", "PoseNLP", "retime"]
+__all__ = ["BOX_EPS", "PLAN_IPOPT_NO_SCALING", "POSE_WEIGHTS", "SLACK_WEIGHT", "PoseNLP", "retime"]
 
 #: Obstacle constraint of a box with zero clearance: keep this far outside, m.
 BOX_EPS = 1e-3
@@ -38,18 +38,21 @@ POSE_WEIGHTS = Weights(
     track=1e-3, steer_accel=1e-6, drive_accel=1e-6, steer_rate=1e-4, lateral=1e-4
 )
 
-#: IPOPT options of the pose solves (over ``IPOPT_DEFAULTS``). Without IPOPT's gradient-based
-#: scaling of the cost and rows (they are of order one here by construction) p2p_park's two
-#: free-time solves took 77 + 48 iterations instead of 112 + 36, about 10 % less CPU, with the
-#: same plan; ``PLAN_IPOPT_BEFORE`` is the earlier setting (notes/planner.md).
+#: IPOPT options of the pose solves (over ``IPOPT_DEFAULTS``). Tried and left out (this
+#: session, notes/planner.md): ``nlp_scaling_method="none"`` (p2p_park 125 iterations
+#: instead of 148, ~10 % less CPU, the same plans, but a bisection plan then executed to
+#: 3e-9 instead of < 1e-9), ``mu_strategy="monotone"`` and ``hessian_approximation=
+#: "limited-memory"`` (no convergence in 150 iterations: bisection, 25x slower), other MUMPS
+#: orderings (the same time per iteration), looser tolerances for the coarse solve (fewer
+#: iterations there, more in the solve on the final grid).
 _PLAN_IPOPT: Mapping[str, Any] = {
     "warm_start_init_point": "no",
     "max_iter": 150,
     "print_level": 0,
-    "nlp_scaling_method": "none",
 }
-#: ``options`` that restore the pose solves' earlier IPOPT setting (the benchmark's "before").
-PLAN_IPOPT_BEFORE: Mapping[str, Any] = {"nlp_scaling_method": "gradient-based"}
+#: ``options`` of the pose solves that the benchmark compares with the default in the same
+#: run (the scaling above).
+PLAN_IPOPT_NO_SCALING: Mapping[str, Any] = {"nlp_scaling_method": "none"}
 
 
 def _ocp_params(ocp: OCP, steer: Any) -> Any:
