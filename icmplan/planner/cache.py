@@ -102,18 +102,11 @@ def _code_hash() -> str:
     root = Path(__file__).resolve().parent.parent  # the icmplan package folder
     h = hashlib.sha256()
     for rel in _BUILT_FROM:
-        path = root / rel
-        # A module may become a subpackage (``ocp.py`` -> ``ocp/``): hash its modules then.
-        files = [path] if path.is_file() else sorted(path.with_suffix("").rglob("*.py"))
-        if not files:  # a renamed module: a stale entry must not be trusted
-            raise RuntimeError(f"planner cache: {rel} (in _BUILT_FROM) not found")
-        for f in files:
-            h.update(f.read_bytes())
+        h.update((root / rel).read_bytes())
     return h.hexdigest()[:16]
 
 
-#: Modules whose code is compiled into a cached solver (a module turned into a subpackage of
-#: the same name is hashed file by file).
+#: Modules whose code is compiled into a cached solver.
 _BUILT_FROM = ("ocp.py", "kinematics.py", "platform.py", "planner/pose_nlp.py")
 
 
