@@ -26,7 +26,7 @@ from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
 from icmplan.state import WheelState
 
-__all__ = ["BOX_EPS", "POSE_WEIGHTS", "SLACK_WEIGHT", "PoseNLP", "retime"]
+__all__ = ["BOX_EPS", "PLAN_IPOPT_NO_SCALING", "POSE_WEIGHTS", "SLACK_WEIGHT", "PoseNLP", "retime"]
 
 #: Obstacle constraint of a box with zero clearance: keep this far outside, m.
 BOX_EPS = 1e-3
@@ -38,11 +38,21 @@ POSE_WEIGHTS = Weights(
     track=1e-3, steer_accel=1e-6, drive_accel=1e-6, steer_rate=1e-4, lateral=1e-4
 )
 
+#: IPOPT options of the pose solves (over ``IPOPT_DEFAULTS``). Tried and left out (this
+#: session, notes/planner.md): ``nlp_scaling_method="none"`` (p2p_park 125 iterations
+#: instead of 148, ~10 % less CPU, the same plans, but a bisection plan then executed to
+#: 3e-9 instead of < 1e-9), ``mu_strategy="monotone"`` and ``hessian_approximation=
+#: "limited-memory"`` (no convergence in 150 iterations: bisection, 25x slower), other MUMPS
+#: orderings (the same time per iteration), looser tolerances for the coarse solve (fewer
+#: iterations there, more in the solve on the final grid).
 _PLAN_IPOPT: Mapping[str, Any] = {
     "warm_start_init_point": "no",
     "max_iter": 150,
     "print_level": 0,
 }
+#: ``options`` of the pose solves that the benchmark compares with the default in the same
+#: run (the scaling above).
+PLAN_IPOPT_NO_SCALING: Mapping[str, Any] = {"nlp_scaling_method": "none"}
 
 
 def _ocp_params(ocp: OCP, steer: Any) -> Any:
@@ -241,7 +251,12 @@ class PoseNLP:
         """Build the solver; return it with the index and bound arrays (see the class)."""
         p, n, m, free_start = self.platform, self.n, self.n_targets, self.free_start
         w = p.n_wheels
-        ocp = OCP(OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0))
+        # Only the OCP's NLP is used: solver=False skips building its own nlpsol (~3.5 s of
+        # CPU of a cold p2p_park plan, 18.0 -> 14.4 s; notes/planner.md).
+        ocp = OCP(
+            OCPSpec(p, horizon=n, weights=weights, parametrisation="unit", track_floor=1.0),
+            solver=False,
+        )
         lay = ocp.layout
         x = ca.SX.sym("x", lay.n_x)
         q = ca.SX.sym("pose", 3, n)
