@@ -58,6 +58,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
+from icmplan.bag_messages import ICM_RANGE, RUN_TOPIC, STEP_TOPICS, RunMessages
 from icmplan.errors import InputError
 from icmplan.fileio import atomic_write, json_default
 
@@ -78,14 +79,11 @@ __all__ = [
 ]
 
 TWIST_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
-#: The ICM marker is drawn while the planar ICM is within this distance of the robot, m.
-ICM_RANGE = 5.0
 #: Default watchdog of :func:`load_bag_scenario`, s (Care-O-bot's base controller: 0.5 s).
 CMD_TIMEOUT = 0.5
 _EXTRA = "pip install 'icmplan[ros]'"
 _FORMAT = "icmplan-run-mcap/1"
 _META_TOPIC = "/icmplan/meta"
-_RUN_TOPIC = "/icmplan/run"
 #: Run arrays that are not one row per step.
 _NOT_ROWS = ("steer_init",)
 
@@ -310,51 +308,6 @@ def bag_commands(
 
 
 # ------------------------------------------------------------------------------- runs -> MCAP
-_NUMPY = {
-    "bool": np.bool_,
-    "byte": np.uint8,
-    "char": np.uint8,
-    "octet": np.uint8,
-    "uint8": np.uint8,
-    "int8": np.int8,
-    "int16": np.int16,
-    "uint16": np.uint16,
-    "int32": np.int32,
-    "uint32": np.uint32,
-    "int64": np.int64,
-    "uint64": np.uint64,
-    "float32": np.float32,
-    "float64": np.float64,
-}
-
-
-class _Messages:
-    """Builds rosbags message objects with every unnamed field at its zero default."""
-
-    def __init__(self, ts: Any) -> None:
-        self.ts = ts
-        self._cache: dict[str, dict[str, Any]] = {}
-
-    def _default(self, node: Any) -> Any:
-        from rosbags.interfaces import Nodetype
-
-        kind, spec = node
-        if kind == Nodetype.BASE:
-            base = spec[0]
-            return "" if base == "string" else (False if base == "bool" else _NUMPY[base](0))
-        if kind == Nodetype.NAME:
-            return self.make(spec)
-        sub, count = spec
-        if sub[0] == Nodetype.BASE and sub[1][0] in _NUMPY:
-            return np.zeros(count if kind == Nodetype.ARRAY else 0, dtype=_NUMPY[sub[1][0]])
-        return [self._default(sub) for _ in range(count if kind == Nodetype.ARRAY else 0)]
-
-    def make(self, typename: str, **fields: Any) -> Any:
-        defaults = self._cache.get(typename)
-        if defaults is None:  # built once per type; shared defaults are only ever read
-            _, defs = self.ts.fielddefs[typename]
-            defaults = self._cache[typename] = {name: self._default(node) for name, node in defs}
-        return self.ts.types[typename](**{**defaults, **fields})
 
 
 def _stamp_ns(stamp: float) -> int:
@@ -405,8 +358,6 @@ def run_mcap_writer(
     InputError
         If ``path`` cannot be written, rosbags is missing, or the run's meta has no platform.
     """
-    from icmplan.kinematics import drive_command, icm_to_twist
-
     ts = _typestore()
     from rosbags.interfaces import (
         Qos,
@@ -429,9 +380,7 @@ def run_mcap_writer(
         raise InputError(f"{target}: cannot write output: is a directory")
     if not (target.parent if str(target.parent) else Path(".")).is_dir():
         raise InputError(f"{target}: cannot write output: directory '{target.parent}' is missing")
-    m = _Messages(ts)
-    n, w = run.n, run.n_wheels
-    dt = run.dt
+    n = run.n
     stamps = t0 + np.round(np.asarray(run.t) * 1e9).astype(np.int64)
     if n and (np.any(np.diff(stamps) <= 0) or stamps[0] < 0):
         raise InputError("run: times 't' must increase and stamp + t must not be negative")
@@ -452,38 +401,7 @@ def run_mcap_writer(
         default=json_default,
         allow_nan=True,
     )
-    steer_names, drive_names = plat.joint_names
-    names = [*steer_names, *drive_names]
-    zeros = plat.steer_zeros
-
-    def joint_rows(steer: np.ndarray, speed: np.ndarray, steer_prev: np.ndarray) -> np.ndarray:
-        rate = np.diff(np.vstack([steer_prev[None, :], steer]), axis=0) / dt
-        drive = np.asarray(drive_command(plat, speed, rate))
-        return np.hstack([steer - zeros, np.cumsum(drive, axis=0) * dt, rate, drive])
-
-    setpoints = np.hstack(
-        [
-            np.asarray(run.steer) - zeros,
-            np.cumsum(drive_command(plat, run.wheel_speed, run.steer_rate), axis=0) * dt,
-            run.steer_rate,
-            drive_command(plat, run.wheel_speed, run.steer_rate),
-        ]
-    )
-    actual = None
-    if run.steer_actual is not None and run.speed_actual is not None:
-        actual = joint_rows(
-            np.asarray(run.steer_actual), np.asarray(run.speed_actual), run.initial_steer
-        )
-    # Planar ICM of the controller's output and the axles it should sit on.
-    out_twist = np.asarray(icm_to_twist(np.asarray(run.icm), plat.d_max))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        icm_xy = np.stack(
-            [-out_twist[:, 1] / out_twist[:, 2], out_twist[:, 0] / out_twist[:, 2]], 1
-        )
-    icm_on = np.all(np.isfinite(icm_xy), axis=1) & (np.hypot(*icm_xy.T) <= ICM_RANGE)
-    axle_steer = np.asarray(run.steer_actual if run.steer_actual is not None else run.steer)
-    axes, offsets = plat.axes, plat.offsets
-
+    m = RunMessages(ts, run, plat, stamps)
     latched = Qos(
         QosHistory.KEEP_LAST,
         1,
@@ -496,78 +414,10 @@ def run_mcap_writer(
         False,
     )
 
-    def header(k: int, frame: str) -> Any:
-        sec, nsec = divmod(int(stamps[k]), 1_000_000_000)
-        return m.make(
-            "std_msgs/msg/Header",
-            stamp=m.make("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
-            frame_id=frame,
-        )  # fmt: skip
-
-    def vec(x: Any, y: Any, z: float = 0.0, kind: str = "Vector3") -> Any:
-        return m.make(f"geometry_msgs/msg/{kind}", x=float(x), y=float(y), z=float(z))
-
-    def quat(heading: float) -> Any:
-        return m.make(
-            "geometry_msgs/msg/Quaternion",
-            x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2),
-        )  # fmt: skip
-
-    def color(r: float, g: float, b: float) -> Any:
-        return m.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0)
-
-    def joint_state(k: int, row: np.ndarray) -> Any:
-        return m.make(
-            "sensor_msgs/msg/JointState",
-            header=header(k, ""),
-            name=names,
-            position=np.ascontiguousarray(row[: 2 * w]),
-            velocity=np.ascontiguousarray(row[2 * w :]),
-        )
-
-    def markers(k: int) -> Any:
-        s = axle_steer[k]
-        cx = axes[:, 0] + offsets * np.sin(s)
-        cy = axes[:, 1] - offsets * np.cos(s)
-        pts = []
-        for i in range(w):
-            if icm_on[k]:
-                end = (icm_xy[k, 0], icm_xy[k, 1])
-            else:
-                end = (cx[i] - 0.3 * math.sin(s[i]), cy[i] + 0.3 * math.cos(s[i]))
-            pts += [vec(cx[i], cy[i], kind="Point"), vec(*end, kind="Point")]
-        pose0 = m.make(
-            "geometry_msgs/msg/Pose", position=vec(0, 0, kind="Point"), orientation=quat(0)
-        )
-        sphere_pose = m.make(
-            "geometry_msgs/msg/Pose",
-            position=vec(
-                icm_xy[k, 0] if icm_on[k] else 0.0, icm_xy[k, 1] if icm_on[k] else 0.0, kind="Point"
-            ),
-            orientation=quat(0),
-        )
-        return m.make(
-            "visualization_msgs/msg/MarkerArray",
-            markers=[
-                m.make(
-                    "visualization_msgs/msg/Marker",
-                    header=header(k, "base_link"), ns="icm", id=0, type=2,
-                    action=0 if icm_on[k] else 2, pose=sphere_pose, scale=vec(0.06, 0.06, 0.06),
-                    color=color(0.9, 0.2, 0.1),
-                ),
-                m.make(
-                    "visualization_msgs/msg/Marker",
-                    header=header(k, "base_link"), ns="wheel_axes", id=0, type=5, action=0,
-                    pose=pose0, scale=vec(0.01, 0.0, 0.0), color=color(0.1, 0.4, 0.9), points=pts,
-                ),
-            ],
-        )  # fmt: skip
-
     def write(f: IO[bytes]) -> None:
         # rosbags writes a bag folder; its one MCAP file is copied into the output.
         with tempfile.TemporaryDirectory(prefix=f".{target.name}.", dir=target.parent) as tmp:
-            tmpdir = Path(tmp)
-            bagdir = tmpdir / "bag"
+            bagdir = Path(tmp) / "bag"
             with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
 
                 def conn(topic: str, typename: str, qos: Any = ()) -> Any:
@@ -575,24 +425,15 @@ def run_mcap_writer(
                         topic, typename, typestore=ts, offered_qos_profiles=qos
                     )
 
-                c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
-                c_cmd = conn("/cmd_vel", "geometry_msgs/msg/TwistStamped")
-                c_set = conn("/icmplan/wheel_setpoints", "sensor_msgs/msg/JointState")
-                c_act = (
-                    conn("/joint_states", "sensor_msgs/msg/JointState")
-                    if actual is not None
-                    else None
-                )
-                c_odom = conn("/odom", "nav_msgs/msg/Odometry")
-                c_tf = conn("/tf", "tf2_msgs/msg/TFMessage")
-                c_mark = conn("/icmplan/markers", "visualization_msgs/msg/MarkerArray")
-                c_slip = conn("/icmplan/slip", "std_msgs/msg/Float64")
-                c_mode = conn("/icmplan/mode", "std_msgs/msg/Int32")
-                c_run = conn(_RUN_TOPIC, "std_msgs/msg/Float64MultiArray")
-
                 def put(c: Any, k: int, msg: Any) -> None:
                     writer.write(c, int(stamps[k]) if n else t0, ts.serialize_cdr(msg, c.msgtype))
 
+                c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
+                conns = {
+                    topic: conn(topic, typename)
+                    for topic, typename in STEP_TOPICS
+                    if topic != "/joint_states" or m.actual is not None
+                }
                 put(c_meta, 0, m.make("std_msgs/msg/String", data=meta_text))
                 dim = m.make(
                     "std_msgs/msg/MultiArrayDimension", label="row", size=rows.shape[1],
@@ -600,65 +441,8 @@ def run_mcap_writer(
                 )  # fmt: skip
                 row_layout = m.make("std_msgs/msg/MultiArrayLayout", dim=[dim], data_offset=0)
                 for k in range(n):
-                    cmd, tw, pose = run.cmd[k], run.twist[k], run.pose[k]
-                    put(
-                        c_cmd,
-                        k,
-                        m.make(
-                            "geometry_msgs/msg/TwistStamped",
-                            header=header(k, "base_link"),
-                            twist=m.make(
-                                "geometry_msgs/msg/Twist",
-                                linear=vec(cmd[0], cmd[1]),
-                                angular=vec(0, 0, cmd[2]),
-                            ),
-                        ),
-                    )
-                    put(c_set, k, joint_state(k, setpoints[k]))
-                    if c_act is not None and actual is not None:
-                        put(c_act, k, joint_state(k, actual[k]))
-                    pose_msg = m.make(
-                        "geometry_msgs/msg/Pose",
-                        position=vec(pose[0], pose[1], kind="Point"),
-                        orientation=quat(pose[2]),
-                    )
-                    put(
-                        c_odom,
-                        k,
-                        m.make(
-                            "nav_msgs/msg/Odometry",
-                            header=header(k, "odom"),
-                            child_frame_id="base_link",
-                            pose=m.make("geometry_msgs/msg/PoseWithCovariance", pose=pose_msg),
-                            twist=m.make(
-                                "geometry_msgs/msg/TwistWithCovariance",
-                                twist=m.make(
-                                    "geometry_msgs/msg/Twist",
-                                    linear=vec(tw[0], tw[1]),
-                                    angular=vec(0, 0, tw[2]),
-                                ),
-                            ),
-                        ),
-                    )
-                    tf = m.make(
-                        "geometry_msgs/msg/TransformStamped",
-                        header=header(k, "odom"),
-                        child_frame_id="base_link",
-                        transform=m.make(
-                            "geometry_msgs/msg/Transform",
-                            translation=vec(pose[0], pose[1]),
-                            rotation=quat(pose[2]),
-                        ),
-                    )
-                    put(c_tf, k, m.make("tf2_msgs/msg/TFMessage", transforms=[tf]))
-                    put(c_mark, k, markers(k))
-                    put(c_slip, k, m.make("std_msgs/msg/Float64", data=float(run.slip[k])))
-                    put(c_mode, k, m.make("std_msgs/msg/Int32", data=int(run.mode[k])))
-                    put(
-                        c_run,
-                        k,
-                        m.make("std_msgs/msg/Float64MultiArray", layout=row_layout, data=rows[k]),
-                    )
+                    for topic, msg in m.step(k, rows[k], row_layout):
+                        put(conns[topic], k, msg)
 
             files = list(bagdir.glob("*.mcap"))
             if len(files) != 1:
@@ -684,7 +468,7 @@ def read_run_mcap(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, An
         raise InputError(f"{p}: no such run file")
     with _reader(p) as reader:
         conns = {c.topic: c for c in reader.connections}
-        for topic in (_META_TOPIC, _RUN_TOPIC):
+        for topic in (_META_TOPIC, RUN_TOPIC):
             if topic not in conns:
                 raise InputError(f"{p}: not an icmplan run (no topic '{topic}')")
         head = None
@@ -695,7 +479,7 @@ def read_run_mcap(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, An
             raise InputError(f"{p}: not an icmplan run ('{_META_TOPIC}' is not {_FORMAT})")
         data = [
             np.asarray(reader.deserialize(raw, conn.msgtype).data, dtype=float)
-            for conn, _, raw in reader.messages(connections=[conns[_RUN_TOPIC]])
+            for conn, _, raw in reader.messages(connections=[conns[RUN_TOPIC]])
         ]
     layout = head.get("layout")
     meta = head.get("meta")
@@ -704,7 +488,7 @@ def read_run_mcap(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, An
     width = sum(int(wd) for _, wd, _ in layout)
     rows = np.vstack(data) if data else np.zeros((0, width))
     if rows.shape[1] != width:
-        raise InputError(f"{p}: '{_RUN_TOPIC}' rows have {rows.shape[1]} values, layout {width}")
+        raise InputError(f"{p}: '{RUN_TOPIC}' rows have {rows.shape[1]} values, layout {width}")
     arrays: dict[str, np.ndarray] = {}
     col = 0
     for key, wd, tail in layout:

@@ -42,7 +42,20 @@ ROOT = Path(__file__).resolve().parent.parent / PACKAGE
 #: the layers below it, never from one above. An entry covers a module and its submodules.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("errors", ("errors",)),
-    ("values", ("platform", "state", "kinematics", "checks", "fileio", "limits", "bag", "urdf")),
+    (
+        "values",
+        (
+            "platform",
+            "state",
+            "kinematics",
+            "checks",
+            "fileio",
+            "limits",
+            "bag",
+            "bag_messages",
+            "urdf",
+        ),
+    ),
     ("data", ("scenario", "runfile")),
     ("optimiser and smoother", ("ocp", "smoothing")),
     ("controllers", ("controllers",)),
