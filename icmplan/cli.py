@@ -178,9 +178,6 @@ def _add_preview(p: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from icmplan.controllers import CONTROLLER_NAMES
-    from icmplan.controllers.mpc import SOLVERS
-
     parser = argparse.ArgumentParser(
         prog="icmplan",
         description="Wheel coordination on the spherical ICM: simulate, plan, compare, benchmark.",
@@ -188,73 +185,99 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="closed-loop simulation of one controller on a scenario")
-    sim.add_argument(
-        "scenario", help="problems/*.toml, a CSV file with header t,vx,vy,omega, or a ROS 2 bag"
-    )
-    sim.add_argument("--controller", choices=CONTROLLER_NAMES, default="mpc")
-    _add_platform(sim)
-    sim.add_argument(
-        "--smooth",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="Ruckig jerk-limited smoothing of the wheel setpoints (default: on)",
-    )
-    sim.add_argument(
-        "--out", type=Path, help="run file to write (.npz, or .mcap: a ROS 2 bag for Foxglove)"
-    )
-    _add_stamp(sim)
-    _add_bag(sim)
-    sim.add_argument("--json", type=Path, help="summary to write (.json)")
-    sim.add_argument(
-        "--reference", type=Path, help="a plan (.npz from 'icmplan plan') for the MPC to follow"
-    )
-    _add_mpc_solver(sim)
-    _add_preview(sim)
-    sim.set_defaults(func=_cmd_sim)
+    _add_sim_args(sim)
 
     cmp_ = sub.add_parser(
         "compare", help="run several controllers on one scenario: runs, table, figures"
     )
-    cmp_.add_argument(
+    _add_compare_args(cmp_)
+
+    plan = sub.add_parser(
+        "plan", help="offline plan: a whole command profile, or minimum time pose to pose"
+    )
+    _add_plan_args(plan)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="many simulations from one sweep file, on local processes or a Dask cluster",
+    )
+    _add_sweep_args(sweep)
+
+    bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
+    _add_bench_args(bench)
+
+    export = sub.add_parser("export", help="write a run file as a ROS 2 bag (.mcap) for Foxglove")
+    _add_export_args(export)
+    return parser
+
+
+def _add_sim_args(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``icmplan sim``."""
+    from icmplan.controllers import CONTROLLER_NAMES
+
+    p.add_argument(
         "scenario", help="problems/*.toml, a CSV file with header t,vx,vy,omega, or a ROS 2 bag"
     )
-    _add_bag(cmp_)
-    cmp_.add_argument(
-        "--controllers",
-        default="raw,cartesian,spherical,pid,mpc",
-        help="comma-separated controller names (default: %(default)s; also cob, greedy)",
-    )
-    _add_platform(cmp_)
-    _add_mpc_solver(cmp_)
-    _add_preview(cmp_)
-    cmp_.add_argument(
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="mpc")
+    _add_platform(p)
+    p.add_argument(
         "--smooth",
         action=argparse.BooleanOptionalAction,
         default=True,
         help="Ruckig jerk-limited smoothing of the wheel setpoints (default: on)",
     )
-    cmp_.add_argument(
+    p.add_argument(
+        "--out", type=Path, help="run file to write (.npz, or .mcap: a ROS 2 bag for Foxglove)"
+    )
+    _add_stamp(p)
+    _add_bag(p)
+    p.add_argument("--json", type=Path, help="summary to write (.json)")
+    p.add_argument(
+        "--reference", type=Path, help="a plan (.npz from 'icmplan plan') for the MPC to follow"
+    )
+    _add_mpc_solver(p)
+    _add_preview(p)
+    p.set_defaults(func=_cmd_sim)
+
+
+def _add_compare_args(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``icmplan compare``."""
+    p.add_argument(
+        "scenario", help="problems/*.toml, a CSV file with header t,vx,vy,omega, or a ROS 2 bag"
+    )
+    _add_bag(p)
+    p.add_argument(
+        "--controllers",
+        default="raw,cartesian,spherical,pid,mpc",
+        help="comma-separated controller names (default: %(default)s; also cob, greedy)",
+    )
+    _add_platform(p)
+    _add_mpc_solver(p)
+    _add_preview(p)
+    p.add_argument(
+        "--smooth",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Ruckig jerk-limited smoothing of the wheel setpoints (default: on)",
+    )
+    p.add_argument(
         "--out", type=Path, default=None, help="output directory (default: out/<scenario name>)"
     )
-    cmp_.set_defaults(func=_cmd_compare)
+    p.set_defaults(func=_cmd_compare)
 
-    plan = sub.add_parser(
-        "plan", help="offline plan: a whole command profile, or minimum time pose to pose"
-    )
-    plan.add_argument(
+
+def _add_plan_args(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``icmplan plan``."""
+    p.add_argument(
         "scenario", help="problems/*.toml ([commands] or [poses]), a CSV file or a ROS 2 bag"
     )
-    _add_bag(plan)
-    _add_platform(plan)
-    plan.add_argument(
-        "--out", type=Path, help="plan run file to write (.npz, or .mcap: a ROS 2 bag)"
-    )
-    _add_stamp(plan)
-    plan.add_argument("--json", type=Path, help="summary to write (.json)")
-    plan.add_argument(
-        "--figures", type=Path, help="directory for the figures (path, steering, drive)"
-    )
-    plan.add_argument(
+    _add_bag(p)
+    _add_platform(p)
+    p.add_argument("--out", type=Path, help="plan run file to write (.npz, or .mcap: a ROS 2 bag)")
+    _add_stamp(p)
+    p.add_argument("--json", type=Path, help="summary to write (.json)")
+    p.add_argument("--figures", type=Path, help="directory for the figures (path, steering, drive)")
+    p.add_argument(
         "--cache",
         type=Path,
         nargs="?",
@@ -264,21 +287,20 @@ def _parser() -> argparse.ArgumentParser:
         help="keep built solvers (pose tasks and command tracking) in DIR for the next run "
         "(without DIR: ~/.cache/icmplan; entries are tens of MB)",
     )
-    plan.set_defaults(func=_cmd_plan)
+    p.set_defaults(func=_cmd_plan)
 
-    sweep = sub.add_parser(
-        "sweep",
-        help="many simulations from one sweep file, on local processes or a Dask cluster",
-    )
-    sweep.add_argument("sweep", type=Path, help="sweep file (problems/sweeps/*.toml)")
-    sweep.add_argument("--out", type=Path, required=True, help="output directory")
-    sweep.add_argument(
+
+def _add_sweep_args(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``icmplan sweep``."""
+    p.add_argument("sweep", type=Path, help="sweep file (problems/sweeps/*.toml)")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument(
         "--jobs",
         type=int,
         default=None,
         help="worker processes (default: the CPU count; 0 = in this process, for debugging)",
     )
-    where = sweep.add_mutually_exclusive_group()
+    where = p.add_mutually_exclusive_group()
     where.add_argument(
         "--dask",
         choices=("local",),
@@ -288,51 +310,54 @@ def _parser() -> argparse.ArgumentParser:
     where.add_argument(
         "--scheduler", default=None, help="run on the Dask cluster at tcp://HOST:PORT"
     )
-    sweep.add_argument(
+    p.add_argument(
         "--force", action="store_true", help="redo every cell (default: reuse finished ones)"
     )
-    sweep.add_argument(
+    p.add_argument(
         "--cell-timeout", type=float, default=None, help="wall-time limit of one cell, s"
     )
-    sweep.add_argument(
+    p.add_argument(
         "--figures",
         action=argparse.BooleanOptionalAction,
         default=True,
         help="write the heatmaps and the tracking-vs-slip scatter (default: on)",
     )
-    sweep.set_defaults(func=_cmd_sweep)
+    p.set_defaults(func=_cmd_sweep)
 
-    bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
-    bench.add_argument(
+
+def _add_bench_args(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``icmplan bench``."""
+    from icmplan.controllers.mpc import SOLVERS
+
+    p.add_argument(
         "--horizon", type=int, nargs="+", default=[10, 20, 40], help="horizons (default: 10 20 40)"
     )
-    bench.add_argument(
+    p.add_argument(
         "--solver",
         nargs="+",
         default=["ipopt"],
         choices=SOLVERS,
         help="NLP solvers (default: ipopt; rti = one SQP step per period, the fastest)",
     )
-    bench.add_argument("--jit", action="store_true", help="compile the NLP functions (needs gcc)")
-    bench.add_argument(
-        "--scenario", default=None, help="scenario file (default: the bundled slalom)"
-    )
-    bench.add_argument("--steps", type=int, default=250, help="control steps per variant")
-    _add_platform(bench)
-    bench.set_defaults(func=_cmd_bench)
+    p.add_argument("--jit", action="store_true", help="compile the NLP functions (needs gcc)")
+    p.add_argument("--scenario", default=None, help="scenario file (default: the bundled slalom)")
+    p.add_argument("--steps", type=int, default=250, help="control steps per variant")
+    _add_platform(p)
+    p.set_defaults(func=_cmd_bench)
 
-    export = sub.add_parser("export", help="write a run file as a ROS 2 bag (.mcap) for Foxglove")
-    export.add_argument("run", type=Path, help="run file (.npz from sim or plan, or .mcap)")
-    export.add_argument("--out", type=Path, required=True, help="bag file to write (.mcap)")
-    _add_stamp(export)
-    export.add_argument(
+
+def _add_export_args(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``icmplan export``."""
+    p.add_argument("run", type=Path, help="run file (.npz from sim or plan, or .mcap)")
+    p.add_argument("--out", type=Path, required=True, help="bag file to write (.mcap)")
+    _add_stamp(p)
+    p.add_argument(
         "--platform",
         default=None,
         help="platform for joint names (default: the one in the run's meta)",
     )
-    export.add_argument("--base-link", default=None, help="base frame of a .urdf/.xacro platform")
-    export.set_defaults(func=_cmd_export)
-    return parser
+    p.add_argument("--base-link", default=None, help="base frame of a .urdf/.xacro platform")
+    p.set_defaults(func=_cmd_export)
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
