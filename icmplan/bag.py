@@ -419,30 +419,7 @@ def run_mcap_writer(
         with tempfile.TemporaryDirectory(prefix=f".{target.name}.", dir=target.parent) as tmp:
             bagdir = Path(tmp) / "bag"
             with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-
-                def conn(topic: str, typename: str, qos: Any = ()) -> Any:
-                    return writer.add_connection(
-                        topic, typename, typestore=ts, offered_qos_profiles=qos
-                    )
-
-                def put(c: Any, k: int, msg: Any) -> None:
-                    writer.write(c, int(stamps[k]) if n else t0, ts.serialize_cdr(msg, c.msgtype))
-
-                c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
-                conns = {
-                    topic: conn(topic, typename)
-                    for topic, typename in STEP_TOPICS
-                    if topic != "/joint_states" or m.actual is not None
-                }
-                put(c_meta, 0, m.make("std_msgs/msg/String", data=meta_text))
-                dim = m.make(
-                    "std_msgs/msg/MultiArrayDimension", label="row", size=rows.shape[1],
-                    stride=rows.shape[1],
-                )  # fmt: skip
-                row_layout = m.make("std_msgs/msg/MultiArrayLayout", dim=[dim], data_offset=0)
-                for k in range(n):
-                    for topic, msg in m.step(k, rows[k], row_layout):
-                        put(conns[topic], k, msg)
+                _write_messages(writer, m, meta_text, rows, t0, latched)
 
             files = list(bagdir.glob("*.mcap"))
             if len(files) != 1:
@@ -451,6 +428,35 @@ def run_mcap_writer(
                 shutil.copyfileobj(src, f)
 
     return write
+
+
+def _write_messages(
+    writer: Any, m: RunMessages, meta_text: str, rows: np.ndarray, t0: int, latched: Any
+) -> None:
+    """Every message of a run into an open rosbags ``writer`` (for :func:`run_mcap_writer`)."""
+    ts, stamps, n = m.ts, m.stamps, m.run.n
+
+    def conn(topic: str, typename: str, qos: Any = ()) -> Any:
+        return writer.add_connection(topic, typename, typestore=ts, offered_qos_profiles=qos)
+
+    def put(c: Any, k: int, msg: Any) -> None:
+        writer.write(c, int(stamps[k]) if n else t0, ts.serialize_cdr(msg, c.msgtype))
+
+    c_meta = conn(_META_TOPIC, "std_msgs/msg/String", [latched])
+    conns = {
+        topic: conn(topic, typename)
+        for topic, typename in STEP_TOPICS
+        if topic != "/joint_states" or m.actual is not None
+    }
+    put(c_meta, 0, m.make("std_msgs/msg/String", data=meta_text))
+    dim = m.make(
+        "std_msgs/msg/MultiArrayDimension", label="row", size=rows.shape[1],
+        stride=rows.shape[1],
+    )  # fmt: skip
+    row_layout = m.make("std_msgs/msg/MultiArrayLayout", dim=[dim], data_offset=0)
+    for k in range(n):
+        for topic, msg in m.step(k, rows[k], row_layout):
+            put(conns[topic], k, msg)
 
 
 def read_run_mcap(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
