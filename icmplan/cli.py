@@ -183,36 +183,32 @@ def _parser() -> argparse.ArgumentParser:
         description="Wheel coordination on the spherical ICM: simulate, plan, compare, benchmark.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-
-    sim = sub.add_parser("sim", help="closed-loop simulation of one controller on a scenario")
-    _add_sim_args(sim)
-
-    cmp_ = sub.add_parser(
-        "compare", help="run several controllers on one scenario: runs, table, figures"
+    commands = (
+        ("sim", "closed-loop simulation of one controller on a scenario", _add_sim_args),
+        (
+            "compare",
+            "run several controllers on one scenario: runs, table, figures",
+            _add_compare_args,
+        ),
+        (
+            "plan",
+            "offline plan: a whole command profile, or minimum time pose to pose",
+            _add_plan_args,
+        ),
+        (
+            "sweep",
+            "many simulations from one sweep file, on local processes or a Dask cluster",
+            _add_sweep_args,
+        ),
+        ("bench", "closed-loop per-step solve time of the MPC", _add_bench_args),
+        ("export", "write a run file as a ROS 2 bag (.mcap) for Foxglove", _add_export_args),
     )
-    _add_compare_args(cmp_)
-
-    plan = sub.add_parser(
-        "plan", help="offline plan: a whole command profile, or minimum time pose to pose"
-    )
-    _add_plan_args(plan)
-
-    sweep = sub.add_parser(
-        "sweep",
-        help="many simulations from one sweep file, on local processes or a Dask cluster",
-    )
-    _add_sweep_args(sweep)
-
-    bench = sub.add_parser("bench", help="closed-loop per-step solve time of the MPC")
-    _add_bench_args(bench)
-
-    export = sub.add_parser("export", help="write a run file as a ROS 2 bag (.mcap) for Foxglove")
-    _add_export_args(export)
+    for name, help_, add_args in commands:
+        add_args(sub.add_parser(name, help=help_))
     return parser
 
 
 def _add_sim_args(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``icmplan sim``."""
     from icmplan.controllers import CONTROLLER_NAMES
 
     p.add_argument(
@@ -241,7 +237,6 @@ def _add_sim_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_compare_args(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``icmplan compare``."""
     p.add_argument(
         "scenario", help="problems/*.toml, a CSV file with header t,vx,vy,omega, or a ROS 2 bag"
     )
@@ -267,7 +262,6 @@ def _add_compare_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_plan_args(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``icmplan plan``."""
     p.add_argument(
         "scenario", help="problems/*.toml ([commands] or [poses]), a CSV file or a ROS 2 bag"
     )
@@ -291,7 +285,6 @@ def _add_plan_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_sweep_args(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``icmplan sweep``."""
     p.add_argument("sweep", type=Path, help="sweep file (problems/sweeps/*.toml)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument(
@@ -326,7 +319,6 @@ def _add_sweep_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_bench_args(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``icmplan bench``."""
     from icmplan.controllers.mpc import SOLVERS
 
     p.add_argument(
@@ -347,7 +339,6 @@ def _add_bench_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_export_args(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``icmplan export``."""
     p.add_argument("run", type=Path, help="run file (.npz from sim or plan, or .mcap)")
     p.add_argument("--out", type=Path, required=True, help="bag file to write (.mcap)")
     _add_stamp(p)
