@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 
 from icmplan import Limits, Platform
 from icmplan.kinematics import (
+    SINGULAR_SPEED,
     axis_velocities,
     clamp_command,
     drive_command,
@@ -203,12 +204,14 @@ def test_setpoints_roll_without_side_slip(
     steer, speed = wheel_setpoints(platform, twist_to_icm(twist, platform.d_max), meas)
     assert steer.shape == speed.shape == (platform.n_wheels,)
     cx, cy = contact_points(platform, steer)
-    np.testing.assert_allclose(
-        rolling_velocity(steer, speed), point_velocity(twist, cx, cy), atol=1e-12
-    )
     # branch: s0 + k·pi nearest the measured angle (eq. 23, unwrapped)
     xy = platform.axes
     ax, ay = twist[0] - xy[:, 1] * twist[2], twist[1] + xy[:, 0] * twist[2]
+    # A steering axis moving at most SINGULAR_SPEED counts as still (its angle undefined, the
+    # measured one kept): there the wheel misses the rigid motion by that axis speed at most.
+    singular = np.hypot(ax, ay) <= SINGULAR_SPEED
+    err = np.abs(rolling_velocity(steer, speed) - point_velocity(twist, cx, cy))
+    assert np.all(err <= np.where(singular, SINGULAR_SPEED, 0.0)[:, None] + 1e-12)
     moving = np.hypot(ax, ay) > 1e-6
     k = (steer - np.arctan2(ay, ax)) / PI
     np.testing.assert_allclose(k[moving], np.round(k[moving]), atol=1e-9)
