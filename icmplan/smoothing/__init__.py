@@ -94,10 +94,11 @@ file checks) is passed on unchanged (``SmoothingSettings.pass_within``, counted 
 ``stats.passed``). Ruckig's continuous-time plan would reshape such a stream wherever its
 samples need more jerk between them than their differences show, the controller would replan
 from the lagging wheels, and the loop would chatter; the MPC thus reaches its wheels as
-planned. Ruckig takes over from the parabola through the last outputs
-(:meth:`RuckigSmoother._pass`) at the first setpoint beyond a limit. Streams of controllers
-that do not plan from the wheels (the baselines) always go through Ruckig: passed on whenever
-they happen to fit, they snapped to the raw stream in one step and chattered.
+planned; such a setpoint that misses a limit by a little is clipped to the limits exactly,
+jerk included (:func:`icmplan.limits.clip_setpoints` from the previous outputs), not handed to
+Ruckig, whose continuous-time restart from a passed stream broke the jerk bound. Streams of
+controllers that do not plan from the wheels (the baselines) always go through Ruckig: passed
+on whenever they happen to fit, they snapped to the raw stream in one step and chattered.
 
 Modules
 -------

@@ -227,13 +227,23 @@ class RuckigSmoother:
                 max(abs(a - b) for a, b in zip(steer, last, strict=True)) / self._dt,
                 max(map(abs, speed)),
             )
-            if (
-                self.settings_.pass_within
-                and setpoint.info.get(WITHIN_LIMITS, False)
-                and self._within(steer, speed)
-            ):
+            if self.settings_.pass_within and setpoint.info.get(WITHIN_LIMITS, False):
+                # Planned within the limits: passed on, or clipped to them exactly (jerk
+                # included) where it misses by a little -- never handed over to Ruckig, whose
+                # continuous-time restart from a passed stream broke the jerk bound.
+                if self._within(steer, speed):
+                    result = "passed"
+                else:
+                    prev = WheelState(
+                        self._out_steer, self._out_rate, self._out_speed, self._out_dspeed
+                    )
+                    cs, cv = clip_setpoints(
+                        self.platform, prev, steer, speed, steer_accel=self._out_accel
+                    )
+                    steer, speed = cs.tolist(), cv.tolist()
+                    result = "clipped"
                 self._pass(steer, speed)
-                result, duration = "passed", 0.0
+                duration = 0.0
             else:
                 result, duration, replan = self._advance(*self._targets(steer, speed))
                 self._no_overshoot(speed)
