@@ -503,6 +503,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
+    """``icmplan sim``: one scenario (or bag) through one controller into a run file.
+
+    Long because it is one straight sequence -- validate every input and output path before
+    anything runs, build, simulate, write the outputs as a set -- whose order is the contract
+    (bad input fails before any file is touched); pieces of it would only be called here.
+    """
     import numpy as np
 
     from icmplan.controllers import make_controller

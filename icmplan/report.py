@@ -323,6 +323,10 @@ def run_compare(
 ) -> CompareResult:
     """Run each controller on the same scenario and platform and write the comparison.
 
+    (Long: one sequence of validate, run each controller, write every file into a temporary
+    folder and swap it in as a set; its order is what keeps an interrupted or failed compare
+    from leaving a mixed folder.)
+
     Parameters
     ----------
     platform : Platform, preset name or platform TOML path

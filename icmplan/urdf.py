@@ -352,7 +352,11 @@ def build_table(
     d_max: float | None = None,
 ) -> dict[str, Any]:
     """The platform table (SPEC §4, as :meth:`Platform.from_dict` takes it) of a loaded
-    description plus overrides (the TOML's tables, see module doc)."""
+    description plus overrides (the TOML's tables, see module doc).
+
+    Long: one pass over the wheel modules that takes every field from the description or its
+    override and names the joint in each error; split, each piece would need the same context.
+    """
     base = choose_base_link(robot, base_link, where)
     modules, fixed = find_wheel_modules(robot, base, where)
     if not modules:

@@ -83,7 +83,7 @@ def assert_within_limits(
         (np.diff(s, axis=0) / dt, lim.steer_rate, 2 * eps / dt),
         (np.diff(s, 2, axis=0) / dt**2, lim.steer_accel, 4 * eps / dt**2),
         (np.diff(s, 3, axis=0) / dt**3, lim.steer_jerk, 8 * eps / dt**3),
-        (v, lim.drive_speed, 0.0),
+        (speed, lim.drive_speed, 0.0),  # the outputs (the prepended history is synthetic)
         (np.diff(v, axis=0) / dt, lim.drive_accel, 2e-15 / dt),
         (np.diff(v, 2, axis=0) / dt**2, lim.drive_jerk, 4e-15 / dt**2),
     ]

@@ -353,6 +353,12 @@ def _run_pool(
     fn: CellFunction,
     settle: Callable[[CellResult], None],
 ) -> None:
+    """Run ``cells`` on a pool of ``jobs`` processes, each result to ``settle``.
+
+    One loop that owns the pool's whole life (submit, wait, time out, rebuild the pool after a
+    worker died, rerun suspects one at a time): long, but split it would pass the same queues
+    and counters through every piece.
+    """
     queue: deque[Cell] = deque(cells)
     suspects: deque[Cell] = deque()  # running when a worker died: rerun one at a time
     attempts: dict[str, int] = {}

@@ -141,7 +141,10 @@ def sweep_from_dict(
     default_name: str = "sweep",
 ) -> Sweep:
     """Expand a parsed sweep table (the format of the module docstring); paths are relative
-    to ``base``; errors name ``where``."""
+    to ``base``; errors name ``where``.
+
+    Long: one key after another of the table, each checked with its own one-line error, in
+    the order the file format lists them."""
     base = Path(base)
     for key in data:
         if key not in _TOP_KEYS:
