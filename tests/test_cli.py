@@ -58,9 +58,10 @@ def test_sim_mpc_with_the_rti_solver(tmp_path: Path) -> None:
         meta = json.loads(str(run["meta"]))
         assert meta["controller"]["name"] == "mpc"
         assert meta["controller"]["settings"]["solver"] == "rti"
-        # Most steps are the optimiser's; how many beat the 20 ms wall-clock budget depends
-        # on the machine's load (a loaded CI machine), so no tighter share is asserted here.
-        assert np.mean(run["mode"] == 0) > 0.5
+        # The optimiser ran. How many of its steps beat the 20 ms wall-clock budget depends on
+        # the machine's load (0.44 on a loaded CI machine, 0.98 on a quiet one), so the share
+        # is asserted with an unlimited budget in test_mpc.py, not here.
+        assert np.any(run["mode"] == 0)
     bad = icmplan("sim", short_toml(tmp_path), "--mpc-solver", "nope")
     assert bad.returncode == 2 and "--mpc-solver" in bad.stderr
 
