@@ -363,6 +363,7 @@ class RuckigSmoother:
         target on the way (hypothesis found 5.2 mm/s for 2.1 mm/s asked)."""
         w, dt = self._w, self._dt
         _, ad, jd = self._limits[1]
+        changed = False
         for i in range(w):
             prev, target, v = float(self._out_speed[i]), speed[i], self._v[w + i]
             lo, hi = min(prev, target), max(prev, target)
@@ -377,7 +378,9 @@ class RuckigSmoother:
             vs, as_, js = self._vmax[w], self._amax[w], self._jmax[w]
             acc = consistent_accel(new, clip_abs((new - prev) / dt, as_), vs, js)
             self._v[w + i], self._a[w + i] = clip_abs(new, vs), acc
-        self._set_state(self._p, self._v, self._a)
+            changed = True
+        if changed:
+            self._set_state(self._p, self._v, self._a)
 
     def _within(self, steer: list[float], speed: list[float]) -> bool:
         """The setpoint's finite differences from the previous outputs -- steering rate,
