@@ -6,6 +6,7 @@ import math
 import shutil
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -162,9 +163,9 @@ def test_failure_returns_a_result_instead_of_raising(cob: Platform) -> None:
 
 def test_shift_moves_stages_and_continues_the_last_with_the_dynamics(cob: Platform) -> None:
     n = 8
-    ocp = OCP(OCPSpec(cob, horizon=n))
+    ocp = OCP(OCPSpec(cob, horizon=n, jerk=True))
     cmds = np.tile([0.3, 0.0, 0.0], (n, 1))
-    cmds[-3:] = [0.0, 0.3, 0.0]  # the plan ends turning: nonzero steering rate and accel
+    cmds[-3:] = [0.0, 0.3, 0.3]  # the plan ends turning: nonzero steering rate and accel
     res = ocp.solve(WheelState.at_rest(cob), cmds)
     assert res.success, res.status
     assert np.max(np.abs(res.steer_accel[-1])) > 1.0
@@ -172,17 +173,29 @@ def test_shift_moves_stages_and_continues_the_last_with_the_dynamics(cob: Platfo
     ns = ocp.n_stage
     np.testing.assert_array_equal(g.x[: (n - 1) * ns], res.guess.x[ns:])
     assert g.lam_g is not None and len(g.lam_g) == ocp.n_g
-    # The new last stage obeys the dynamics from the one before it (no gap for the solver).
-    dt, lim = cob.dt, cob.limits
+    # The new last stage obeys the dynamics from the one before it (no gap for the solver)
+    # at the accelerations of the one before (no jerk), within their bounds.
+    dt, lim, lay = cob.dt, cob.limits, ocp.layout
     x = g.x
-    r_prev, s_prev = x[ocp.layout.rate[-2]], x[ocp.layout.steer[-2]]
-    r_new = r_prev + dt * lim.steer_accel * x[ocp.layout.alpha[-1]]
-    np.testing.assert_allclose(x[ocp.layout.rate[-1]], r_new, atol=1e-12)
-    np.testing.assert_allclose(x[ocp.layout.steer[-1]], s_prev + dt * r_new, atol=1e-12)
-    np.testing.assert_array_equal(x[ocp.layout.speed[-1]], x[ocp.layout.speed[-2]])
-    assert np.all(np.abs(x[ocp.layout.alpha[-1]]) <= 1.0)
-    # It brakes the steering: |rate| does not grow.
-    assert np.all(np.abs(x[ocp.layout.rate[-1]]) <= np.abs(r_prev) + 1e-15)
+    r_prev, s_prev, v_prev = x[lay.rate[-2]], x[lay.steer[-2]], x[lay.speed[-2]]
+    np.testing.assert_allclose(x[lay.alpha[-1]], x[lay.alpha[-2]], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x[lay.beta[-1]], x[lay.beta[-2]], rtol=0, atol=1e-12)
+    r_new = r_prev + dt * lim.steer_accel * x[lay.alpha[-1]]
+    np.testing.assert_allclose(x[lay.rate[-1]], r_new, atol=1e-12)
+    np.testing.assert_allclose(x[lay.steer[-1]], s_prev + dt * r_new, atol=1e-12)
+    v_new = v_prev + dt * lim.drive_accel * x[lay.beta[-1]]
+    np.testing.assert_allclose(x[lay.speed[-1]], v_new, atol=1e-12)
+    # Every row holds but the last stage's coordination rows, which its ICM (the one those
+    # wheels agree on best) misses by the coordinated motion's curvature over one period.
+    nlp = ocp.nlp()
+    gfun = ca.Function("g", [nlp.x, nlp.p], [nlp.g])
+    after_node0 = WheelState(res.steer[0], res.steer_rate[0], res.speed[0], res.speed_rate[0])
+    p_shift = ocp.params(after_node0, np.vstack([cmds[1:], cmds[-1:]]), res.steer_accel[0])
+    gv = np.asarray(gfun(x, p_shift)).ravel()
+    miss = np.maximum(lay.lbg - gv, 0.0) + np.maximum(gv - lay.ubg, 0.0)
+    last = lay.g_stage[n - 1]
+    assert float(np.max(np.delete(miss, np.r_[last]))) < 1e-8
+    assert float(np.max(miss[last])) < 1e-2
 
 
 def test_terminal_rest_for_the_planner(cob: Platform) -> None:

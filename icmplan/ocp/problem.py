@@ -288,6 +288,8 @@ class OCP:
         dj = js * lim.steer_jerk / lim.steer_accel if self.spec.jerk else 2.0
         djv = js * lim.drive_jerk / lim.drive_accel if self.spec.jerk else 2.0
         for j in range(self.horizon - k, self.horizon):
+            if self._coordinated_stage(x, j, dj, djv):
+                continue
             r_prev = x[self.layout.rate[j - 1]] if j > 0 else x[self.layout.rate[j]]
             s_prev = x[self.layout.steer[j - 1]] if j > 0 else x[self.layout.steer[j]]
             a_prev = x[self.layout.alpha[j - 1]] if j > 0 else 0.0
@@ -311,6 +313,45 @@ class OCP:
             lam_g = None
         lam_g_s = self._shift_g(lam_g, k) if lam_g is not None else None
         return Guess(x, sh(guess.lam_x), lam_g_s)
+
+    def _coordinated_stage(self, x: np.ndarray, j: int, dj: float, djv: float) -> bool:
+        """Write stage ``j`` of a shifted guess as the continuation of stage ``j−1`` at
+        constant accelerations (``alpha``, ``beta`` repeated, within the rate and speed
+        bounds and the jerk rows' ``dj``, ``djv``), the ICM direction and rho those wheels
+        agree on best (least squares): the dynamics and jerk rows hold exactly, and the
+        coordination rows miss by the coordinated motion's curvature over one period.
+
+        Braking each wheel's steering on its own (the fallback below) leaves the wheels of
+        a plan that ends in a turn on no ICM: the last stage's coordination rows then miss by
+        up to 0.06, and IPOPT needs ~8 iterations from that guess where 3 suffice from a
+        feasible one (fig10's rotation, notes/mpc.md). False (nothing written) for the
+        spherical parametrisation or without a stage before ``j``."""
+        lay = self.layout
+        if self.nd != 3 or j < 1:
+            return False
+        p = self.spec.platform
+        lim, dt = p.limits, self.spec.step
+        s1, r1, v1 = x[lay.steer[j - 1]], x[lay.rate[j - 1]], x[lay.speed[j - 1]]
+        a1, b1 = x[lay.alpha[j - 1]], x[lay.beta[j - 1]]
+        da, dv = lim.steer_accel * dt, lim.drive_accel * dt
+        # Constant acceleration, as far as the rate and speed bounds let it (within the jerk).
+        alpha = np.clip(a1, (-lim.steer_rate - r1) / da, (lim.steer_rate - r1) / da)
+        alpha = np.clip(alpha, a1 - dj, a1 + dj)
+        beta = np.clip(b1, (-lim.drive_speed - v1) / dv, (lim.drive_speed - v1) / dv)
+        beta = np.clip(beta, b1 - djv, b1 + djv)
+        rate = r1 + da * alpha
+        steer = s1 + dt * rate
+        speed = v1 + dv * beta
+        u1 = x[lay.direction[j - 1]]
+        u, _ = wheel_direction(p, steer)
+        if not np.all(np.isfinite(u)):
+            return False
+        u = u if float(u @ u1) >= 0.0 else -u
+        f = _speed_factor(p, u, steer)
+        ff = float(f @ f)
+        rho = float(f @ speed) / ff if ff > 1e-12 else float(x[lay.rho[j - 1]])
+        self._set_stage(x, j, (r1, v1), (steer, rate, speed), rho, u)
+        return True
 
     def _shift_g(self, lam: np.ndarray, k: int) -> np.ndarray:
         per = self.layout.g_stage[0].stop  # every stage has the same rows
