@@ -96,6 +96,11 @@ _PROJECT_TOL = 1e-5
 #: Up to this (rad, m/s) from its ICM, the first node of a solve stopped at its time limit
 #: leaves the next solve hard (MPCController._near_iterate).
 _NEAR_TOL = 1e-3
+#: Solves that return a usable iterate, not converged: stopped at IPOPT's time limit, or
+#: stalled (its search direction too small, which with the barrier held at 1e-3 is what
+#: ends 5-20 % of the warm solves: at their barrier solution, the termination test missed).
+#: Their first node is used when it is coordinated (within _PROJECT_TOL) and within limits.
+_ITERATES = (SolveStatus.TIME_LIMIT, SolveStatus.STALLED)
 #: A command changing faster than this many times the drive acceleration (scaled twist, m/s²)
 #: is a jump: ``predict="extrapolate"`` holds it.
 _JUMP = 2.0
@@ -273,14 +278,16 @@ class MPCController:
                 self._seeded = False
             steer, speed = res.steer[0], res.speed[0]
             coordinated = False
-            if res.success or res.code is SolveStatus.TIME_LIMIT:
-                # The first node put exactly on its ICM; a solve stopped at its time limit is
-                # used only so. A soft solve still restoring the coordination sends its own.
+            if res.success or res.code in _ITERATES:
+                # The first node put exactly on its ICM; a solve stopped at its time limit (or
+                # stalled) is used only so.
                 plan = _Plan(res.steer, res.speed, res.rho, res.direction, res.icm, next=0)
                 node = self._node(plan, 0)
                 if node is not None and not self._check(*node, state, acc):
                     (steer, speed), coordinated = node, True
-                elif res.success:
+                elif res.success or (self._soft and res.code is SolveStatus.STALLED):
+                    # A soft solve restoring the coordination sends its own first node (with
+                    # the barrier at 1e-3 the first 1-5 of them stall at their solution).
                     reason = self._check(steer, speed, state, acc)
                 else:
                     reason = f"solver: {res.status} (first node not coordinated)"
@@ -371,7 +378,7 @@ class MPCController:
             res = fut.result()
         except Exception:  # a failed late solve only loses its warm start
             return
-        if res.success or res.code is SolveStatus.TIME_LIMIT:
+        if res.success or res.code in _ITERATES:
             self._guess = self.ocp.shift(res.guess, age + 1)
 
     def _fallback_step(
@@ -402,13 +409,11 @@ class MPCController:
         node = self._plan_node(state, acc)
         if node is not None:
             info["fallback"] = "plan"
-        elif res is not None and res.code is SolveStatus.TIME_LIMIT:
+        elif res is not None and res.code in _ITERATES:
             node = self._near_iterate(res, state, acc)
             info["fallback"] = "iterate"
         usable = res is not None and (
-            res.success
-            or res.code is SolveStatus.TIME_LIMIT
-            or (self.ocp.spec.rti and res.iterations > 0)
+            res.success or res.code in _ITERATES or (self.ocp.spec.rti and res.iterations > 0)
         )
         if usable:
             assert res is not None

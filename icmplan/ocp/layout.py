@@ -30,6 +30,10 @@ class SolveStatus(enum.Enum):
     SOLVED = "solved"
     #: Stopped at its wall- or CPU-time limit (the MPC's deadline); the iterate is returned.
     TIME_LIMIT = "time_limit"
+    #: IPOPT's search direction became too small: the iterate no longer moves (with the
+    #: barrier held at a positive mu, at that barrier problem's solution to the precision of
+    #: its steps, the termination test not quite met); the iterate is returned.
+    STALLED = "stalled"
     ITERATION_LIMIT = "iteration_limit"
     INFEASIBLE = "infeasible"
     #: A real-time iteration whose first node misses its constraints.
@@ -47,6 +51,8 @@ class SolveStatus(enum.Enum):
         low = status.lower()
         if "walltime" in low or "cputime" in low or "time_limit" in low:
             return cls.TIME_LIMIT
+        if "search_direction_becomes_too_small" in low:
+            return cls.STALLED
         if "iteration" in low or "max_iter" in low or low == "solver_ret_limited":
             return cls.ITERATION_LIMIT
         if "infeasib" in low:
