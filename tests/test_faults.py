@@ -183,8 +183,8 @@ def test_item1_property_final_clip_satisfies_every_limit(seed: int) -> None:
     np.testing.assert_array_equal(v2, v)
 
 
-def _closed_loop(p: Platform, name: str, smooth: bool, cmd: np.ndarray) -> Any:
-    ctrl = make_controller(name, p)
+def _closed_loop(p: Platform, name: str, smooth: bool, cmd: np.ndarray, **settings: Any) -> Any:
+    ctrl = make_controller(name, p, **settings)
     sm = RuckigSmoother(p) if smooth else None
     return simulate(p, cmd, ctrl, smoother=sm)
 
@@ -234,7 +234,10 @@ def test_item1_mpc_with_5m_offsets_has_no_violation() -> None:
     cmd[15:, 2] = 0.6
     run = _closed_loop(p, "mpc", False, cmd)
     _assert_run_within_limits(run, p, limited=True)
-    assert np.any(run.mode == int(Mode.FALLBACK))  # the fallback path was exercised
+    # The fallback path, exercised: a solver stopped after one iteration never converges.
+    run = _closed_loop(p, "mpc", False, cmd, options={"max_iter": 1})
+    _assert_run_within_limits(run, p, limited=True)
+    assert np.mean(run.mode == int(Mode.FALLBACK)) > 0.5
 
 
 # --------------------------------------------------------------------------- item 2

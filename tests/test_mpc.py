@@ -100,7 +100,7 @@ def test_settings_validation_and_factory(cob: Platform) -> None:
     assert ctrl.settings()["budget_ms"] == pytest.approx(20.0)
     assert "MPCController(" in repr(ctrl)
     # IPOPT holds its barrier parameter by default; None (or another solver) leaves the options.
-    assert MPCSettings().solver_options()["mu_target"] == pytest.approx(1e-4)
+    assert MPCSettings().solver_options()["mu_target"] == pytest.approx(1e-3)
     assert MPCSettings(options={"mu_target": 1e-5}).solver_options()["mu_target"] == 1e-5
     assert MPCSettings(barrier=None).solver_options() == {}
     assert MPCSettings(solver="rti").solver_options() == {}

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from icmplan.errors import InputError
 from icmplan.ocp import OCPSpec, Parametrisation, Terminal, Weights, ipopt_receding
+from icmplan.ocp.spec import RECEDING_BARRIER
 from icmplan.platform import Platform
 
 __all__ = [
@@ -137,8 +138,9 @@ class MPCSettings:
         ``deadband_exit``.
     barrier : float or None
         IPOPT only: its barrier parameter is held at this value
-        (:func:`icmplan.ocp.ipopt_receding`), so that each solve warm-starts from a centred
-        plan; None drives it to zero (the exact optimum).
+        (:func:`icmplan.ocp.ipopt_receding`; default ``RECEDING_BARRIER`` = 1e-3, and why),
+        so that each solve warm-starts from a centred plan; None drives it to zero (the
+        exact optimum).
     options : dict
         Solver options, over the defaults of :mod:`icmplan.ocp` (and over ``barrier``'s).
     pid : dict
@@ -163,7 +165,7 @@ class MPCSettings:
     parametrisation: Parametrisation = "unit"
     deadband: float = 0.005
     deadband_exit: float = 0.01
-    barrier: float | None = 1e-4
+    barrier: float | None = RECEDING_BARRIER
     options: Mapping[str, Any] = field(default_factory=dict)
     pid: Mapping[str, Any] = field(default_factory=dict)
 

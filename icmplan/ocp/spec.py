@@ -86,7 +86,17 @@ IPOPT_DEFAULTS: Mapping[str, Any] = MappingProxyType(
 )
 
 
-def ipopt_receding(barrier: float = 1e-4) -> dict[str, Any]:
+#: The barrier parameter the MPC's IPOPT solves are held at (:func:`ipopt_receding`). With
+#: the jerk rows, 1e-3 rather than the 1e-4 chosen without them: at 1e-4 a warm solve after
+#: a command change needed more iterations than a 20 ms period holds, and the closed loop
+#: fell into a regime where every solve stopped at its time limit (fallback on 40-98 % of
+#: the steps of six of the ten bundled scenarios in some runs, on 0.3 % in others); at 1e-3
+#: every scenario falls back on under 1 % at steering/5 and under 4 % at Care-O-bot's
+#: limits in three repeats, with zero jerk violations (notes/mpc.md, eighth session).
+RECEDING_BARRIER = 1e-3
+
+
+def ipopt_receding(barrier: float = RECEDING_BARRIER) -> dict[str, Any]:
     """IPOPT options of the MPC's receding-horizon solves (over :data:`IPOPT_DEFAULTS`): the
     barrier parameter held at ``barrier`` instead of being driven to zero.
 
@@ -96,8 +106,9 @@ def ipopt_receding(barrier: float = 1e-4) -> dict[str, Any]:
     fraction-to-boundary rule. Held at mu = ``barrier``, each solve returns the minimiser of
     the barrier problem -- strictly inside every bound, the equalities (the coordination)
     still to ``constr_viol_tol`` -- so the shifted barrier solution is a centred start for
-    the next, and the hard steps take far fewer iterations (figures and the choice of 1e-4:
-    notes/ocp.md). The planner and a plain :class:`OCP` keep the exact optimum.
+    the next, and the hard steps take far fewer iterations (figures and the choice of
+    :data:`RECEDING_BARRIER`: notes/ocp.md). The planner and a plain :class:`OCP` keep the
+    exact optimum.
     """
     if not barrier > 0:
         raise ValueError(f"barrier must be positive, got {barrier}")
