@@ -36,13 +36,20 @@ SCENARIOS = (("slalom.toml", 0, 100), ("step90.toml", 100, 200), ("fig10.toml", 
 #: The MPC's cost weights (``MPCSettings``), used by every option and by do-mpc.
 MPC_WEIGHTS = MPCSettings().ocp_spec(Platform.care_o_bot_3()).weights
 #: Solver options measured: label -> OCPSpec keywords. ``ipopt`` is the MPC's default (the
-#: barrier parameter held at 1e-4, ``MPCSettings.barrier``, and the jerk rows);
+#: barrier parameter held at 1e-3, ``MPCSettings.barrier``, and the jerk rows);
 #: ``ipopt-exact`` drives the barrier to zero; the others plan without jerk rows.
 OPTIONS: dict[str, dict[str, Any]] = {
     # The MPC's default: jerk rows at the full limits (MPCSettings.jerk, jerk_margin).
     "ipopt": {
         "solver": "ipopt",
         "options": ipopt_receding(),
+        "jerk": True,
+        "jerk_scale": MPCSettings().jerk_margin,
+    },
+    # The previous default barrier (1e-4), for the before/after ratio in the same run.
+    "ipopt-b1e-4": {
+        "solver": "ipopt",
+        "options": ipopt_receding(1e-4),
         "jerk": True,
         "jerk_scale": MPCSettings().jerk_margin,
     },

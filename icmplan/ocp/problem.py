@@ -323,8 +323,8 @@ class OCP:
 
         Braking each wheel's steering on its own (the fallback below) leaves the wheels of
         a plan that ends in a turn on no ICM: the last stage's coordination rows then miss by
-        up to 0.06, and IPOPT needs ~8 iterations from that guess where 3 suffice from a
-        feasible one (fig10's rotation, notes/mpc.md). False (nothing written) for the
+        0.03-0.7 (fig10's rotation), and IPOPT needs ~8 iterations from that guess where 3-4
+        suffice from this one (notes/mpc.md, eighth session). False (nothing written) for the
         spherical parametrisation or without a stage before ``j``."""
         lay = self.layout
         if self.nd != 3 or j < 1:

@@ -122,6 +122,12 @@ def ipopt_receding(barrier: float = RECEDING_BARRIER) -> dict[str, Any]:
         "warm_start_slack_bound_push": push,
         "warm_start_slack_bound_frac": push,
         "warm_start_mult_bound_push": push,
+        # The barrier problem's solution is met to this: at mu = 1e-3 the scaled dual
+        # infeasibility stalls at 1.0e-8 once the iterate has converged (the iterate then no
+        # longer moves), so the default tol 1e-8 was never met and every warm solve ran to
+        # IPOPT's "acceptable" exit (15 more iterations) or its time limit: 3-4 iterations
+        # instead of 7 (time-limited) or 17 (unlimited) per warm solve on slalom and fig10.
+        "tol": max(1e-4 * barrier, 1e-8),
         # No mandatory iterative-refinement step per iteration (IPOPT still refines when the
         # residual ratio asks for it): 0.86-0.90x the time per solve, the same iterates to
         # 4e-11 on 1100 replayed closed-loop solves (notes/ipopt-options.md).
