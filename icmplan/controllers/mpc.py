@@ -97,9 +97,10 @@ _PROJECT_TOL = 1e-5
 #: leaves the next solve hard (MPCController._near_iterate).
 _NEAR_TOL = 1e-3
 #: Solves that return a usable iterate, not converged: stopped at IPOPT's time limit, or
-#: stalled (its search direction too small, which with the barrier held at 1e-3 is what
-#: ends 5-20 % of the warm solves: at their barrier solution, the termination test missed).
-#: Their first node is used when it is coordinated (within _PROJECT_TOL) and within limits.
+#: stalled (its search direction too small: at the barrier solution, the termination test
+#: missed; 5-20 % of the warm solves at the barrier 1e-3 before ipopt_receding's tolerance
+#: followed the barrier, rare since). Their first node is used when it is coordinated
+#: (within _PROJECT_TOL) and within the limits.
 _ITERATES = (SolveStatus.TIME_LIMIT, SolveStatus.STALLED)
 #: A command changing faster than this many times the drive acceleration (scaled twist, m/s²)
 #: is a jump: ``predict="extrapolate"`` holds it.
@@ -286,8 +287,8 @@ class MPCController:
                 if node is not None and not self._check(*node, state, acc):
                     (steer, speed), coordinated = node, True
                 elif res.success or (self._soft and res.code is SolveStatus.STALLED):
-                    # A soft solve restoring the coordination sends its own first node (with
-                    # the barrier at 1e-3 the first 1-5 of them stall at their solution).
+                    # A soft solve restoring the coordination sends its own first node
+                    # (a stalled one too: it is at its barrier solution).
                     reason = self._check(steer, speed, state, acc)
                 else:
                     reason = f"solver: {res.status} (first node not coordinated)"
