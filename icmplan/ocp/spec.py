@@ -91,8 +91,9 @@ IPOPT_DEFAULTS: Mapping[str, Any] = MappingProxyType(
 #: a command change needed more iterations than a 20 ms period holds, and the closed loop
 #: fell into a regime where every solve stopped at its time limit (fallback on 40-98 % of
 #: the steps of six of the ten bundled scenarios in some runs, on 0.3 % in others); at 1e-3
-#: every scenario falls back on under 1 % at steering/5 and under 4 % at Care-O-bot's
-#: limits in three repeats, with zero jerk violations (notes/mpc.md, eighth session).
+#: (with ``tol`` following it, below) three repeats of every scenario fell back on at most
+#: 1.8 % at Care-O-bot's limits and 5.8 % at steering/5, with zero jerk violations, though
+#: stop_and_go still collapsed to 33 % in two of seven runs (notes/mpc.md, eighth session).
 RECEDING_BARRIER = 1e-3
 
 
