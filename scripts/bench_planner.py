@@ -9,17 +9,17 @@
    ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
    command of constant forward speed, oscillating rotation and sideways drift, with stops):
-   the default windows with an empty solver cache, then warm (median of ``--repeats``), for
-   each solver of ``--solvers`` (IPOPT, the earlier path, and fatrop) in the same run; with
-   ``--old``, also the window setting ``--old-window``/``--old-lookahead`` (not at 300 s unless
-   ``--full``). Each row prints wall and CPU seconds (the CPU time of this process: less
+   each method of ``--methods`` (the default splice method, and the windows method of earlier
+   versions: not at 300 s unless ``--full``) with each solver of ``--solvers`` (IPOPT, the
+   default, and fatrop), with an empty solver cache, then warm (median of ``--repeats``), all
+   in the same run. Each row prints wall and CPU seconds (the CPU time of this process: less
    sensitive to the other jobs of a shared machine) and the load average before and after.
 
 Usage::
 
     python scripts/bench_planner.py            # everything (minutes: the MPC runs are slow)
     python scripts/bench_planner.py --quick    # a smoke run: short cases only
-    python scripts/bench_planner.py --full     # also the 60 s case as one solve (no windows)
+    python scripts/bench_planner.py --full     # also windows at 300 s, and 60 s as one solve
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ import numpy as np
 from icmplan.controllers import make_controller
 from icmplan.planner import PlanResult, bang_bang_time, plan_commands, plan_poses
 from icmplan.planner.pose_nlp import PLAN_IPOPT_NO_SCALING
-from icmplan.planner.tracking import LOOKAHEAD, TRACK_SOLVER, WINDOW
+from icmplan.planner.tracking import TRACK_METHOD, TRACK_SOLVER
 from icmplan.platform import Platform
 from icmplan.runfile import summarize
 from icmplan.scenario import PoseTask, Scenario, Sine, load_scenario
@@ -176,77 +176,73 @@ def tracking_section(p: Platform, quick: bool) -> None:
         )
 
 
-#: IPOPT options of the old setting: cold starts (``mu_init`` IPOPT's default), as the default
-#: (kept explicit should the default change).
-OLD_OPTIONS = {"warm_start_init_point": "no", "mu_init": 0.1}
-
-
 def timing_section(
     p: Platform,
     quick: bool,
     full: bool,
-    window: int,
-    lookahead: int,
+    window: int | None,
+    lookahead: int | None,
     repeats: int,
-    old: tuple[int, int] | None,
+    methods: list[str],
     solvers: list[str],
 ) -> None:
     print(
-        f"== solve times of command tracking at 50 Hz (window {window} steps, lookahead "
-        f"{lookahead}; solvers {', '.join(solvers)}; default {TRACK_SOLVER})"
+        f"== solve times of command tracking at 50 Hz (methods {', '.join(methods)}, default "
+        f"{TRACK_METHOD}; solvers {', '.join(solvers)}, default {TRACK_SOLVER}; window "
+        f"{window or 'default'}, lookahead {lookahead or 'default'})"
     )
     durations = [2.0, 4.0] if quick else [10.0, 60.0, 300.0]
     for dur in durations:
         sc = long_command(dur)
         _, cmd = sc.sample(p.dt)
-        for solver in solvers:
-            with tempfile.TemporaryDirectory() as cache:  # empty for each solver's first row
-                runs: list[tuple[str, int, int, str | None]] = [
-                    ("cold cache", window, lookahead, cache)
-                ]
-                runs += [("warm cache", window, lookahead, cache)] * max(repeats, 1)
-                if old is not None and (full or dur < 300.0):
-                    runs.append(("old windows, cold starts, no cache", old[0], old[1], None))
-                warm: list[tuple[float, float]] = []
-                for label, w, la, c in runs:
-                    l0 = load()
-                    t0, c0 = time.perf_counter(), time.process_time()
-                    res = plan_commands(
-                        p,
-                        cmd,
-                        scenario=sc.name,
-                        window=w,
-                        lookahead=la,
-                        cache=c,
-                        solver=solver,  # type: ignore[arg-type]
-                        options=OLD_OPTIONS
-                        if label.startswith("old") and solver == "ipopt"
-                        else None,
-                    )
-                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-                    s = res.summary()
-                    if label == "warm cache":
-                        warm.append((wall, cpu))
-                    print(
-                        f"  {dur:g} s ({len(cmd)} steps), {solver}, {label} ({w}/{la}): "
-                        f"{res.status}, {s.get('windows', 0)} windows, {res.iterations} "
-                        f"iterations, build {res.build_time:.1f} s, solve {res.solve_time:.1f} s,"
-                        f" wall {wall:.1f} s, CPU {cpu:.1f} s, tracking_rms "
-                        f"{s.get('tracking_rms', np.nan):.5f} m/s, violations "
-                        f"{s.get('violations')}, peak RSS {peak_rss_mb():.0f} MB, "
-                        f"load {l0}->{load()}"
-                    )
+        for method in methods:
+            # The windows method (the earlier default) takes minutes at 300 s: only with --full.
+            if method == "windows" and dur >= 300.0 and not full:
+                continue
+            for solver in solvers:
+                with tempfile.TemporaryDirectory() as cache:  # empty for each first row
+                    labels = ["cold cache"] + ["warm cache"] * max(repeats, 1)
+                    warm: list[tuple[float, float]] = []
+                    for label in labels:
+                        l0 = load()
+                        t0, c0 = time.perf_counter(), time.process_time()
+                        res = plan_commands(
+                            p,
+                            cmd,
+                            scenario=sc.name,
+                            method=method,  # type: ignore[arg-type]
+                            window=window,
+                            lookahead=lookahead,
+                            cache=cache,
+                            solver=solver,  # type: ignore[arg-type]
+                        )
+                        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                        s = res.summary()
+                        if label == "warm cache":
+                            warm.append((wall, cpu))
+                        st = res.run.meta["controller"]["settings"] if res.run else {}
+                        print(
+                            f"  {dur:g} s ({len(cmd)} steps), {method} "
+                            f"{st.get('window')}/{st.get('lookahead')}, {solver}, {label}: "
+                            f"{res.status}, {s.get('windows', 0)} windows, exact "
+                            f"{res.info.get('exact_steps', 0)} steps, {res.iterations} "
+                            f"iterations, build {res.build_time:.2f} s, solve "
+                            f"{res.solve_time:.2f} s, wall {wall:.2f} s, CPU {cpu:.2f} s, "
+                            f"tracking_rms {s.get('tracking_rms', np.nan):.6f} m/s, violations "
+                            f"{s.get('violations')}, peak RSS {peak_rss_mb():.0f} MB, "
+                            f"load {l0}->{load()}"
+                        )
                 if warm:
                     print(
-                        f"  {dur:g} s, {solver}: warm-cache median wall "
-                        f"{statistics.median(w for w, _ in warm):.1f} s, CPU "
-                        f"{statistics.median(c for _, c in warm):.1f} s"
+                        f"  {dur:g} s, {method}, {solver}: warm-cache median wall "
+                        f"{statistics.median(w for w, _ in warm):.2f} s, CPU "
+                        f"{statistics.median(c for _, c in warm):.2f} s"
                     )
     if full and not quick:
         sc = long_command(60.0)
         _, cmd = sc.sample(p.dt)
         t0 = time.perf_counter()
-        res = plan_commands(p, cmd, scenario=sc.name, window=len(cmd))
+        res = plan_commands(p, cmd, scenario=sc.name, method="windows", window=len(cmd))
         wall = time.perf_counter() - t0
         print(
             f"  60 s as one solve: {res.status}, {res.iterations} iterations, build "
@@ -263,11 +259,13 @@ def main() -> None:
         "--only", choices=["pose", "track", "time"], help="run one section only", default=None
     )
     ap.add_argument("--repeats", type=int, default=3, help="warm-cache runs per pose task (median)")
-    ap.add_argument("--window", type=int, default=WINDOW, help="window of long scenarios, steps")
-    ap.add_argument("--lookahead", type=int, default=LOOKAHEAD, help="lookahead of a window")
-    ap.add_argument("--old", action="store_true", help="also the old window setting")
-    ap.add_argument("--old-window", type=int, default=350, help="window to compare with")
-    ap.add_argument("--old-lookahead", type=int, default=150, help="lookahead to compare with")
+    ap.add_argument("--window", type=int, default=None, help="tracking window, steps")
+    ap.add_argument("--lookahead", type=int, default=None, help="lookahead of a window, steps")
+    ap.add_argument(
+        "--methods",
+        default="splice,windows",
+        help="tracking methods to compare in the same run (comma-separated)",
+    )
     ap.add_argument(
         "--solvers",
         default="ipopt,fatrop",
@@ -280,10 +278,10 @@ def main() -> None:
     if args.only in (None, "track"):
         tracking_section(p, args.quick)
     if args.only in (None, "time"):
-        old = (args.old_window, args.old_lookahead) if args.old else None
+        methods = [m for m in args.methods.split(",") if m]
         solvers = [s for s in args.solvers.split(",") if s]
         timing_section(
-            p, args.quick, args.full, args.window, args.lookahead, args.repeats, old, solvers
+            p, args.quick, args.full, args.window, args.lookahead, args.repeats, methods, solvers
         )
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -484,8 +485,8 @@ def test_tracking_plan_anticipates_a_change_of_command() -> None:
 
 def test_windows_give_the_same_plan_as_one_solve() -> None:
     cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
-    one = plan_commands(COB, cmd)
-    win = plan_commands(COB, cmd, window=60, lookahead=25)
+    one = plan_commands(COB, cmd, method="windows")
+    win = plan_commands(COB, cmd, method="windows", window=60, lookahead=25)
     assert one.success and win.success
     assert win.info["windows"] == 4
     assert win.summary()["violations"] == 0
@@ -495,12 +496,64 @@ def test_windows_give_the_same_plan_as_one_solve() -> None:
     )
 
 
+def test_splice_follows_exactly_and_solves_only_around_the_change() -> None:
+    # Forward with rotation, then a sudden change at row 150 that the wheels cannot follow
+    # exactly: the splice method follows the command exactly up to its window (starting
+    # `lookahead` steps before the first step exact following cannot make), solves around
+    # the change only, and follows exactly again after it.
+    from icmplan.kinematics import clamp_command
+    from icmplan.planner.exact import follow
+    from icmplan.state import WheelState
+
+    cmd = step_command(300, 150, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    steer0 = follow_start(cmd)
+    res = plan_commands(COB, cmd, initial_steer=steer0, window=80, lookahead=20)
+    assert res.success, res.message
+    s = res.summary()
+    assert s["violations"] == 0 and s["execution_error"] <= 1e-9
+    assert res.run is not None and 0 < res.info["exact_steps"] < 300
+    exact = follow(COB, WheelState.at_rest(COB, steer0), clamp_command(COB, cmd)[0])
+    k0 = round(res.info["log"][0]["t0"] / DT)
+    assert 140 < exact.feasible <= 150 and k0 == exact.feasible - 20
+    np.testing.assert_array_equal(res.run.steer[:k0], exact.steer[:k0])
+    # Exact again at the end: the wheels' twist is the command's.
+    assert res.run.steer_actual is not None and res.run.speed_actual is not None
+    twist, _ = estimate_twist(COB, res.run.steer_actual[-50:], res.run.speed_actual[-50:])
+    np.testing.assert_allclose(twist, cmd[-50:], atol=1e-9)
+    # No worse than optimising every step in windows.
+    win = plan_commands(COB, cmd, initial_steer=steer0, method="windows", window=80, lookahead=20)
+    assert s["tracking_rms"] <= win.summary()["tracking_rms"] * 1.05 + 1e-6
+
+
+def test_a_command_the_wheels_can_follow_needs_no_solver() -> None:
+    t = np.arange(400) * DT
+    cmd = np.column_stack([0.3 + 0.05 * np.sin(t), 0.05 * np.sin(0.5 * t), 0.2 * np.cos(t)])
+    cmd[:50] *= (np.arange(50) / 50.0)[:, None] ** 2  # a gentle start from rest
+    res = plan_commands(COB, cmd, initial_steer=follow_start(cmd))
+    assert res.success, res.message
+    assert res.solves == 0 and res.build_time == 0.0 and res.info["exact_steps"] == 400
+    assert res.summary()["tracking_rms"] < 1e-12 and res.summary()["violations"] == 0
+    with pytest.raises(InputError, match="tracking method"):
+        plan_commands(COB, cmd, method="both")  # type: ignore[arg-type]
+
+
+def follow_start(cmd: np.ndarray) -> np.ndarray:
+    """The steering angles of the first moving row of ``cmd`` (so that no wheel must turn at
+    the start)."""
+    from icmplan.kinematics import twist_to_icm, wheel_setpoints
+
+    k = int(np.argmax(np.abs(cmd).sum(axis=1) > 0))
+    steer, _ = wheel_setpoints(COB, np.asarray(twist_to_icm(cmd[k], COB.d_max)), np.zeros(4))
+    return np.asarray(steer)
+
+
 def test_tracking_windows_share_one_solver_build() -> None:
     from icmplan.planner import tracking
 
     cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
     before = tracking.BUILDS
-    res = plan_commands(COB, cmd, window=60, lookahead=25)  # 4 windows, the last one short
+    # 4 windows, the last one short
+    res = plan_commands(COB, cmd, method="windows", window=60, lookahead=25)
     assert res.success and res.info["windows"] == 4
     assert tracking.BUILDS - before == 1
     assert res.info["cached"] is False
@@ -539,9 +592,10 @@ def test_a_second_tracking_run_loads_its_solver_from_the_cache(tmp_path: Path) -
     from icmplan.planner import tracking
 
     cmd = step_command(60, 30, (0.3, 0.0, 0.0), (0.3, 0.0, 0.4))
-    first = plan_commands(COB, cmd, window=40, lookahead=15, cache=tmp_path)
+    kw: dict[str, Any] = {"method": "windows", "window": 40, "lookahead": 15}
+    first = plan_commands(COB, cmd, cache=tmp_path, **kw)
     before = tracking.BUILDS
-    second = plan_commands(COB, cmd, window=40, lookahead=15, cache=SolverCache(tmp_path))
+    second = plan_commands(COB, cmd, cache=SolverCache(tmp_path), **kw)
     assert tracking.BUILDS == before  # nothing built: the solver came from disk
     assert first.info["cached"] is False and second.info["cached"] is True
     assert len(list(tmp_path.glob("track-*.casadi"))) == 1
@@ -549,11 +603,11 @@ def test_a_second_tracking_run_loads_its_solver_from_the_cache(tmp_path: Path) -
     np.testing.assert_allclose(first.run.steer, second.run.steer, atol=1e-9)
     assert second.summary()["violations"] == 0
     # Another window size is another structure; a damaged entry is rebuilt.
-    other = plan_commands(COB, cmd, window=30, lookahead=10, cache=tmp_path)
+    other = plan_commands(COB, cmd, method="windows", window=30, lookahead=10, cache=tmp_path)
     assert other.info["cached"] is False
     for f in tmp_path.glob("track-*.casadi"):
         f.write_bytes(b"not a solver")
-    third = plan_commands(COB, cmd, window=40, lookahead=15, cache=tmp_path)
+    third = plan_commands(COB, cmd, cache=tmp_path, **kw)
     assert third.success and third.info["cached"] is False
 
 
@@ -563,9 +617,10 @@ def test_fatrop_tracks_as_ipopt_does_in_windows() -> None:
     from icmplan.planner import tracking
 
     cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
-    ref = plan_commands(COB, cmd, window=60, lookahead=25)
+    kw: dict[str, Any] = {"method": "windows", "window": 60, "lookahead": 25}
+    ref = plan_commands(COB, cmd, **kw)
     before = tracking.BUILDS
-    fat = plan_commands(COB, cmd, window=60, lookahead=25, solver="fatrop")
+    fat = plan_commands(COB, cmd, solver="fatrop", **kw)
     assert fat.success, fat.message
     assert tracking.BUILDS - before == 1 and fat.info["windows"] == 4
     s = fat.summary()
@@ -576,9 +631,9 @@ def test_fatrop_tracks_as_ipopt_does_in_windows() -> None:
 
 def test_tracking_solvers_are_separate_cache_entries(tmp_path: Path) -> None:
     cmd = step_command(40, 20, (0.3, 0.0, 0.0), (0.3, 0.0, 0.4))
-    a = plan_commands(COB, cmd, cache=tmp_path, solver="fatrop")
-    b = plan_commands(COB, cmd, cache=tmp_path)  # the IPOPT default: not fatrop's entry
-    c = plan_commands(COB, cmd, cache=tmp_path, solver="fatrop")
+    a = plan_commands(COB, cmd, method="windows", cache=tmp_path, solver="fatrop")
+    b = plan_commands(COB, cmd, method="windows", cache=tmp_path)  # IPOPT: not fatrop's entry
+    c = plan_commands(COB, cmd, method="windows", cache=tmp_path, solver="fatrop")
     assert a.success and b.success and c.success
     assert a.info["cached"] is False and b.info["cached"] is False
     assert c.info["cached"] is True

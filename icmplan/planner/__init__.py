@@ -45,7 +45,7 @@ from icmplan.planner.result import (
     Reference,
     reference,
 )
-from icmplan.planner.tracking import LOOKAHEAD, TRACK_FLOOR, TRACK_WEIGHTS, WINDOW, plan_commands
+from icmplan.planner.tracking import TRACK_FLOOR, TRACK_WEIGHTS, TrackMethod, plan_commands
 from icmplan.platform import Platform
 from icmplan.scenario import Scenario
 
@@ -80,8 +80,9 @@ def plan(
     scenario: Scenario,
     *,
     progress: Progress | None = None,
-    window: int = WINDOW,
-    lookahead: int = LOOKAHEAD,
+    method: TrackMethod | None = None,
+    window: int | None = None,
+    lookahead: int | None = None,
     max_duration: float | None = None,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
@@ -90,7 +91,8 @@ def plan(
     """Plan a scenario offline: a ``[poses]`` task by :func:`plan_poses` (minimum time), a
     command profile by :func:`plan_commands` (tracked with the future known).
 
-    ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to pose tasks;
+    ``method``, ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to pose
+    tasks;
     ``progress(done, total)`` is called as solves finish; ``cache`` (a directory) keeps the
     built solvers (pose tasks and command tracking) on disk for the next run. Bad input raises
     :class:`~icmplan.errors.InputError`; a plan that cannot be found is a result with
@@ -115,6 +117,7 @@ def plan(
         initial_steer=scenario.initial_steer,
         scenario=scenario.name,
         progress=progress,
+        method=method,
         window=window,
         lookahead=lookahead,
         weights=weights,

@@ -1,33 +1,40 @@
 """Command tracking with the future known.
 
 The scenario's command, sampled on the control grid and clamped to the command limits as the
-simulator does, is the command profile of one :class:`~icmplan.ocp.OCP` over the whole scenario
-(horizon = number of steps), solved once from rest at the scenario's initial steering angles.
-The cost is the OCP's tracking term weighted so that it is the run's tracking error
-(:data:`TRACK_WEIGHTS`: absolute, not relative to the command; the wheel-motion terms tiny), so
-the plan minimises the metric it is judged by. The warm start is :meth:`OCP.guess_hold` (wheels
-held, a small rho along their ICM: nearly feasible, which IPOPT handles far better over a long
-horizon), then :meth:`OCP.guess_from_command` if that fails; a solution in which a wheel's
-speed changes sign (a swing of the wheel through pi: usually a poor local optimum) is solved
-again from the other seeds and the cheapest solution kept. Knowing the whole future, the plan
-starts turning the wheels before a change of command.
+simulator does, is tracked from rest at the scenario's initial steering angles by the setpoints
+that minimise the run's tracking error within every limit. The cost is the OCP's tracking term
+weighted so that it is that error (:data:`TRACK_WEIGHTS`: absolute, not relative to the
+command; the wheel-motion terms tiny), so the plan minimises the metric it is judged by.
 
-Scenarios longer than ``window`` steps are solved in overlapping windows (receding horizon with
-a long lookahead): each window of ``window`` nodes keeps its first ``window − lookahead`` nodes
-and starts the next from the state there, warm-started from the shifted solution. One long
-solve over thousands of nodes is slower and no better (the problem is not convex: one long
-solve lands in poorer local optima more often; see ``notes/planner.md``). The kept part of a
-window looks ``lookahead`` steps ahead; that is not the one full-horizon optimum.
+Two methods (:data:`TrackMethod`):
+
+* ``"splice"`` (the default): wherever the wheels can follow the command exactly, that is the
+  optimum (zero error), and it costs no solve: :func:`~icmplan.planner.exact.follow` maps the
+  command to its setpoints and finds the first step at which they would break a limit. A window
+  of the :class:`~icmplan.ocp.OCP` is solved from ``lookahead`` steps before that step (knowing
+  the future, the plan starts turning the wheels early), and exact following takes over again at
+  the first node of the window from which it is within the limits for ``lookahead`` steps; if
+  there is none, the window keeps ``window − lookahead`` nodes and the next window continues
+  from there. On the bench's 300 s slalom-like command 88 % of the steps are followed exactly,
+  and the 11 windows at the start, the stops and the end are solved in seconds.
+* ``"windows"``: every step optimised, in overlapping windows (receding horizon with a long
+  lookahead): each window of ``window`` nodes keeps its first ``window − lookahead`` nodes and
+  starts the next from the state there, warm-started from the shifted solution. The method of
+  earlier releases: 15–30 times slower on long commands, and no better (notes/planner.md).
+
+One long solve over thousands of nodes is slower and no better: the problem is not convex, and
+a long solve lands in poorer local optima more often. A window's first guess is the wheels held
+(from rest, or continuing a window whose kept end is off the command's path: nearly feasible,
+which IPOPT handles far better over a long horizon) or turned toward the command (a window that
+starts from exact following), the other one if that solve fails; the windows method also retries
+from the other seeds when a wheel reverses in the kept part (a swing through pi: usually a poor
+local optimum) and keeps the cheapest.
 
 Build once, solve many: every window has one structure (the last, short one is padded with its
-last command), so a plan builds one solver (:func:`track_ocp`) and passes each window's data as
-parameters (commands, the wheel state where the previous window's kept part ends) and initial
-point (the previous solution shifted; IPOPT starts cold from it). With a
-:class:`~icmplan.planner.cache.SolverCache` the solver and its bounds are stored on disk, and a
-second run with the same structure builds nothing. The defaults, windows of 600 steps with 250
-of lookahead, keep the tracking of earlier releases; 350/150 (``plan_commands(window=350,
-lookahead=150)``) was about three times as fast on the bench's 300 s command, with a tracking
-RMS 7 % higher (``notes/planner.md``).
+last command), so a plan builds at most one solver (:func:`track_ocp`), only when a window is
+needed, and passes each window's data as parameters (commands, the wheel state where it starts)
+and initial point. With a :class:`~icmplan.planner.cache.SolverCache` the solver and its bounds
+are stored on disk, and a second run with the same structure builds nothing.
 """
 
 from __future__ import annotations
@@ -46,6 +53,8 @@ from icmplan.kinematics import clamp_command
 from icmplan.ocp import FATROP_DEFAULTS, IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
 from icmplan.planner.cache import SolverCache, as_cache
 from icmplan.planner.check import check_plan
+from icmplan.planner.exact import follow, state_after
+from icmplan.planner.profiles import bang_bang_steps
 from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
 from icmplan.platform import Platform
 from icmplan.runfile import count_flips
@@ -53,16 +62,36 @@ from icmplan.state import WheelState
 
 __all__ = [
     "LOOKAHEAD",
+    "SPLICE_KEEP",
+    "SPLICE_LOOKAHEAD",
     "TRACK_FLOOR",
+    "TRACK_METHOD",
     "TRACK_SOLVER",
     "TRACK_WEIGHTS",
     "WINDOW",
+    "TrackMethod",
     "TrackSolver",
     "plan_commands",
+    "splice_window",
     "track_ocp",
 ]
 
-#: Default window and lookahead of long scenarios, steps (see the module docstring). 350/150
+#: Methods of command tracking (see :func:`plan_commands`): exact following with optimised
+#: windows only where the limits forbid it, or every step optimised in receding windows.
+TrackMethod = Literal["splice", "windows"]
+#: The default method of command tracking.
+TRACK_METHOD: TrackMethod = "splice"
+#: Window and lookahead of the splice method, steps (:func:`splice_window`): a window starts
+#: ``lookahead`` steps before the first step exact following cannot make and keeps at most
+#: ``window − lookahead`` nodes; exact following takes over again once it is within the limits
+#: for the lookahead. The lookahead is at least SPLICE_LOOKAHEAD and 1.2 times the steps of a
+#: rest-to-rest half turn at the steering limits (Care-O-bot 3: 29 steps, so 60; with 5×
+#: slower steering 92, so 111): a shorter lead cost 14 % in tracking there (stop_and_go), and
+#: windows of 150/40 or 100/30 were faster but landed in poorer optima (notes/planner.md).
+SPLICE_LOOKAHEAD = 60
+SPLICE_KEEP = 190
+
+#: Window and lookahead of the windows method, steps (see the module docstring). 350/150
 #: solves a 300 s command 3.2x faster but tracks it 7 % worse (notes/planner.md), and the
 #: default keeps the tracking: 600/250.
 WINDOW = 600
@@ -83,6 +112,12 @@ TRACK_WEIGHTS = Weights(
 #: of the easy windows but made windows at the stops land in poorer local optima (300 s bench
 #: command: RMS 0.0037 vs 0.0026 at 350/150; ``notes/planner.md``), so they are off.
 _TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+#: IPOPT options of the splice method's windows, over ``_TRACK_IPOPT``: they start from the
+#: command-seeded guess, close to the optimum away from the few infeasible steps, where
+#: Fiacco-McCormick's monotone barrier takes fewer and cheaper iterations than the adaptive
+#: one (bench's 300 s command: 326 against 462 iterations, 8.7 s against 14.7 s of solving,
+#: the same plan to 1e-6 in RMS; ``notes/planner.md``).
+_SPLICE_IPOPT: Mapping[str, Any] = {"mu_strategy": "monotone"}
 #: fatrop options of command tracking (over the OCP's ``FATROP_DEFAULTS``).
 _TRACK_FATROP: Mapping[str, Any] = {"max_iter": 1000}
 
@@ -158,6 +193,16 @@ def track_ocp(
     return ocp, False
 
 
+def splice_window(platform: Platform) -> tuple[int, int]:
+    """Default window and lookahead of the splice method on ``platform``, steps: the lookahead
+    ``max(SPLICE_LOOKAHEAD, ceil(1.2·n_pi))`` with ``n_pi`` the steps of a rest-to-rest half
+    turn of a wheel at the steering limits, the window ``lookahead + SPLICE_KEEP``."""
+    lim = platform.limits
+    n_pi = bang_bang_steps(math.pi, lim.steer_rate, lim.steer_accel, platform.dt)
+    lookahead = max(SPLICE_LOOKAHEAD, math.ceil(1.2 * n_pi))
+    return lookahead + SPLICE_KEEP, lookahead
+
+
 def _check_inputs(
     platform: Platform, commands: Any, initial_steer: Any, window: int, lookahead: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -183,40 +228,214 @@ def _check_inputs(
     return cmd_raw, steer0
 
 
-def _solve_window(
-    ocp: OCP, state: WheelState, seg: np.ndarray, guess: Guess | None, keep: int
-) -> tuple[OCPResult, int, float, int]:
-    """The best solve of one window, the number of tries, their solve time (s) and their
-    iterations.
+#: Starting points of a window's solve, tried in turn: the previous window shifted, the
+#: wheels held (braking, a small rho along their ICM), or turned toward the command within the
+#: limits (:meth:`OCP.guess_hold`, :meth:`OCP.guess_from_command`).
+Seed = Literal["shifted", "hold", "command"]
 
-    Warm start: the previous window shifted; else (and when that fails) the wheels held with a
-    small rho along their ICM, nearly feasible, which IPOPT handles far better over a long
-    horizon than the command-seeded guess; that one is the last resort. A wheel that reverses
-    within the ``keep`` nodes kept is the mark of a poor local optimum (the wheels swing
-    through pi): then the other seeds are tried too and the cheapest solution kept.
-    """
-    seeds = ["hold", "command"] if guess is None else ["shifted", "hold", "command"]
-    best: OCPResult | None = None
-    res: OCPResult | None = None
-    tries, solve_s, iters = 0, 0.0, 0
-    for seed in seeds:
-        if seed == "hold":
-            g = ocp.guess_hold(state, seg)
-        elif seed == "command":
-            g = ocp.guess_from_command(state, seg)
-        else:
-            assert guess is not None
-            g = guess
-        res = ocp.solve(state, seg, g)
-        tries += 1
-        solve_s += res.solve_ms / 1e3
-        iters += max(res.iterations, 0)
-        if res.success and (best is None or res.cost < best.cost):
-            best = res
-        if best is not None and not np.any(count_flips(best.speed[:keep])):
+
+class _Windows:
+    """The solved windows of one plan: the tracking solver (built or loaded on first use), the
+    log of its solves and their totals."""
+
+    def __init__(self, platform: Platform, build: Any, n: int) -> None:
+        self.platform, self._build, self.n = platform, build, n
+        self.ocp: OCP | None = None
+        self.cached = False
+        self.log: list[dict[str, Any]] = []
+        self.solve_s, self.iters, self.tries = 0.0, 0, 0
+        #: Steps followed exactly, without a solve (the splice method).
+        self.exact_steps = 0
+
+    def solve(
+        self,
+        k0: int,
+        state: WheelState,
+        cmd: np.ndarray,
+        seeds: tuple[Seed, ...],
+        keep: int,
+        *,
+        shifted: Guess | None = None,
+        retry_flips: bool = True,
+    ) -> OCPResult:
+        """Solve the window that starts at step ``k0`` from ``state`` (its commands padded with
+        the last one to the horizon) from the first of ``seeds`` that succeeds.
+
+        A wheel that reverses within the ``keep`` nodes kept is the mark of a poor local
+        optimum (the wheels swing through pi from the held seed): with ``retry_flips`` the
+        other seeds are then tried too and the cheapest solution kept. (The splice method does
+        not retry: on the bench's 300 s command every such retry of its windows kept the first
+        solution, 4–45× cheaper than the other seed's; ``notes/planner.md``.)
+        """
+        if self.ocp is None:
+            self.ocp, self.cached = self._build()
+        ocp, h = self.ocp, self.ocp.horizon
+        seg = cmd[k0 : k0 + h]
+        if len(seg) < h:
+            seg = np.vstack([seg, np.repeat(seg[-1:], h - len(seg), 0)])
+        best: OCPResult | None = None
+        res: OCPResult | None = None
+        tries = 0
+        for seed in seeds:
+            if seed == "shifted":
+                if shifted is None:
+                    continue
+                g = shifted
+            elif seed == "hold":
+                g = ocp.guess_hold(state, seg)
+            else:
+                g = ocp.guess_from_command(state, seg)
+            res = ocp.solve(state, seg, g)
+            tries += 1
+            self.solve_s += res.solve_ms / 1e3
+            self.iters += max(res.iterations, 0)
+            if res.success and (best is None or res.cost < best.cost):
+                best = res
+            if best is not None and (not retry_flips or not np.any(count_flips(best.speed[:keep]))):
+                break
+        assert res is not None
+        res = best if best is not None else res
+        self.tries += tries
+        self.log.append(
+            {
+                "window": len(self.log),
+                "t0": k0 * self.platform.dt,
+                "status": res.status,
+                "iterations": res.iterations,
+                "solve_s": res.solve_ms / 1e3,
+                "tries": tries,
+            }
+        )
+        return res
+
+    def failure(self, k0: int, res: OCPResult, totals: dict[str, Any]) -> PlanResult:
+        return PlanResult(
+            success=False,
+            status=PlanStatus.SOLVER_FAILED,
+            message=f"window {len(self.log)} (t = {k0 * self.platform.dt:g} s): "
+            f"solver status {res.status}",
+            solve_time=self.solve_s,
+            iterations=self.iters,
+            solves=self.tries,
+            duration=0.0,
+            run=None,
+            info={"log": self.log},
+            **totals,
+        )
+
+
+#: One kept stretch of a plan: steering angles (m, W), wheel speeds (m, W), ICM (m, 3).
+_Part = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _state_of(res: OCPResult, i: int) -> WheelState:
+    """The wheel state at node ``i`` of a solution."""
+    return WheelState(
+        res.steer[i].copy(), res.steer_rate[i].copy(), res.speed[i].copy(), res.speed_rate[i].copy()
+    )
+
+
+def _receding(
+    wins: _Windows,
+    cmd: np.ndarray,
+    state: WheelState,
+    window: int,
+    lookahead: int,
+    progress: Progress | None,
+) -> list[_Part] | tuple[int, OCPResult]:
+    """The ``"windows"`` method: every step optimised, in windows of ``window`` nodes that keep
+    their first ``window − lookahead``; the kept parts, or (step, result) of a failed solve."""
+    n = wins.n
+    keep = n if n <= window else window - lookahead
+    n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
+    parts: list[_Part] = []
+    guess: Guess | None = None
+    k0 = 0
+    while k0 < n:
+        last = k0 + min(n, window) >= n
+        m = n - k0 if last else keep
+        # Over a long horizon from rest IPOPT handles the nearly feasible held wheels far
+        # better than the command-seeded guess: that one is the last resort.
+        res = wins.solve(k0, state, cmd, ("shifted", "hold", "command"), m, shifted=guess)
+        if progress is not None:
+            progress(len(wins.log), n_windows)
+        if not res.success:
+            return k0, res
+        parts.append((res.steer[:m], res.speed[:m], res.icm[:m]))
+        if last:
             break
-    assert res is not None
-    return (best if best is not None else res), tries, solve_s, iters
+        state = _state_of(res, m - 1)
+        assert wins.ocp is not None
+        guess = wins.ocp.shift(res.guess, m)
+        k0 += m
+    return parts
+
+
+def _splice_point(
+    platform: Platform, res: OCPResult, cmd: np.ndarray, k0: int, lo: int, hi: int, need: int
+) -> int | None:
+    """The fewest nodes ``m`` in ``[lo, hi]`` of a window solved from step ``k0`` after which
+    exact following is within the limits for ``need`` steps (or to the end), or None."""
+    n = len(cmd)
+    for m in range(max(lo, 1), hi + 1):
+        ahead = min(need, n - k0 - m)
+        if ahead <= 0:
+            return m
+        f = follow(platform, _state_of(res, m - 1), cmd[k0 + m : k0 + m + ahead])
+        if f.feasible >= ahead:
+            return m
+    return None
+
+
+def _spliced(
+    wins: _Windows,
+    cmd: np.ndarray,
+    state: WheelState,
+    window: int,
+    lookahead: int,
+    progress: Progress | None,
+) -> list[_Part] | tuple[int, OCPResult]:
+    """The ``"splice"`` method: exact following wherever the limits allow it, and windows of
+    ``window`` nodes around the steps where they do not (see :func:`plan_commands`); the kept
+    parts, or (step, result) of a failed solve."""
+    platform, n = wins.platform, wins.n
+    parts: list[_Part] = []
+    on_path = False  # the state is one exact following reached (or spliced back onto)
+    k = 0
+    while k < n:
+        f = follow(platform, state, cmd[k:])
+        if f.feasible == n - k:
+            parts.append((f.steer, f.speed, f.icm))
+            wins.exact_steps += n - k
+            break
+        k0 = k + max(f.feasible - lookahead, 0)
+        if k0 > k:
+            m = k0 - k
+            parts.append((f.steer[:m], f.speed[:m], f.icm[:m]))
+            wins.exact_steps += m
+            state = state_after(platform, state, f.steer[:m], f.speed[:m])
+            on_path = True
+        last = k0 + window >= n
+        hi = n - k0 if last else window - lookahead
+        # Seeds, measured on the bench's commands (notes/planner.md): from exact following
+        # in motion the command-seeded guess (held wheels brake, and find poorer optima at
+        # the stops: 300 s RMS 0.0059 against 0.0019); from rest, or continuing a window
+        # whose kept end is off the command's path, the held wheels (the command-seeded guess
+        # was declared infeasible there, and the previous window shifted ran to max_iter).
+        seeds: tuple[Seed, ...] = ("command", "hold") if on_path else ("hold", "command")
+        res = wins.solve(k0, state, cmd, seeds, hi, retry_flips=False)
+        if progress is not None:
+            progress(k0 + hi, n)
+        if not res.success:
+            return k0, res
+        bad = k + f.feasible - k0  # the node exact following could not make
+        m_splice = _splice_point(platform, res, cmd, k0, bad + 1, hi, lookahead)
+        m = hi if m_splice is None else m_splice
+        parts.append((res.steer[:m], res.speed[:m], res.icm[:m]))
+        state = _state_of(res, m - 1)
+        on_path = m_splice is not None
+        k = k0 + m
+    return parts
 
 
 def plan_commands(
@@ -226,16 +445,15 @@ def plan_commands(
     initial_steer: Any = None,
     scenario: str = "",
     progress: Progress | None = None,
-    window: int = WINDOW,
-    lookahead: int = LOOKAHEAD,
+    method: TrackMethod | None = None,
+    window: int | None = None,
+    lookahead: int | None = None,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
     cache: SolverCache | str | Path | None = None,
     solver: TrackSolver | None = None,
 ) -> PlanResult:
-    """Track a whole command profile with the future known (see the module docstring). (Long
-    by its documentation and the window loop, kept in one place so the state carried from one
-    window to the next is visible.)
+    """Track a whole command profile with the future known (see the module docstring).
 
     Parameters
     ----------
@@ -244,9 +462,16 @@ def plan_commands(
         command limits as the simulator does; must be finite.
     initial_steer : None, float or array_like (W,)
         Steering angles at the start, rad (None: 0, SPEC §7).
-    window, lookahead : int
-        Scenarios of more than ``window`` steps are solved in windows of ``window`` nodes that
-        keep their first ``window − lookahead`` nodes.
+    method : "splice", "windows" or None
+        ``"splice"`` (None: :data:`TRACK_METHOD`) follows the command exactly wherever the
+        limits allow it and optimises windows only around the steps where they do not, each
+        starting ``lookahead`` steps before such a step, the exact setpoints spliced back in
+        as soon as exact following is within the limits again for ``lookahead`` steps.
+        ``"windows"`` optimises every step, in windows that keep their first ``window −
+        lookahead`` nodes.
+    window, lookahead : int or None
+        Window size and lookahead, steps (None: :func:`splice_window` of the platform for
+        ``"splice"``, :data:`WINDOW` and :data:`LOOKAHEAD` for ``"windows"``).
     weights, options
         Cost weights (default :data:`TRACK_WEIGHTS`, with the OCP's ``track_floor`` =
         :data:`TRACK_FLOOR`) and IPOPT options of the :class:`~icmplan.ocp.OCPSpec`.
@@ -260,75 +485,45 @@ def plan_commands(
     Returns
     -------
     PlanResult
-        ``mode="track"``.
+        ``mode="track"``; ``info["exact_steps"]`` counts the steps followed exactly without a
+        solve.
     """
+    method = method or TRACK_METHOD
+    if method not in ("splice", "windows"):
+        raise InputError(f"plan: unknown tracking method {method!r} (splice, windows)")
+    default = splice_window(platform) if method == "splice" else (WINDOW, LOOKAHEAD)
+    window = default[0] if window is None else window
+    lookahead = default[1] if lookahead is None else lookahead
     cmd_raw, steer0 = _check_inputs(platform, commands, initial_steer, window, lookahead)
     n = cmd_raw.shape[0]
     cmd, _ = clamp_command(platform, cmd_raw)
     weights = weights or TRACK_WEIGHTS
-    options = dict(options or {})
-    horizon = min(n, window)
-    keep = horizon if n <= window else window - lookahead
-    n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
     solver = solver or TRACK_SOLVER
-    ocp, cached = track_ocp(platform, horizon, weights, options, as_cache(cache), solver)
+    base = _SPLICE_IPOPT if method == "splice" and solver == "ipopt" else {}
+    options = {**base, **(options or {})}
+    if solver not in ("ipopt", "fatrop"):
+        raise InputError(f"plan: unknown tracking solver {solver!r} (ipopt, fatrop)")
+    horizon = min(n, window)
+    store = as_cache(cache)
+    wins = _Windows(
+        platform, lambda: track_ocp(platform, horizon, weights, options, store, solver), n
+    )
     state = WheelState.at_rest(platform, steer0)
-    chunks: list[tuple[OCPResult, int]] = []
-    guess: Guess | None = None
-    solve_s, iters, tries = 0.0, 0, 0
-    log: list[dict[str, Any]] = []
-    k0 = 0
-    totals: dict[str, Any] = {"mode": "track", "build_time": ocp.build_s}
-    while k0 < n:
-        seg = cmd[k0 : k0 + horizon]
-        if len(seg) < horizon:
-            seg = np.vstack([seg, np.repeat(seg[-1:], horizon - len(seg), 0)])
-        last = k0 + horizon >= n
-        m = n - k0 if last else keep
-        res, window_tries, el, it = _solve_window(ocp, state, seg, guess, m)
-        solve_s += el
-        iters += it
-        tries += window_tries
-        log.append(
-            {
-                "window": len(log),
-                "t0": k0 * platform.dt,
-                "status": res.status,
-                "iterations": res.iterations,
-                "solve_s": res.solve_ms / 1e3,
-                "tries": window_tries,
-            }
-        )
-        if progress is not None:
-            progress(len(log), n_windows)
-        if not res.success:
-            return PlanResult(
-                success=False,
-                status=PlanStatus.SOLVER_FAILED,
-                message=f"window {len(log)} of {n_windows} (t = {k0 * platform.dt:g} s): "
-                f"solver status {res.status}",
-                solve_time=solve_s,
-                iterations=iters,
-                solves=tries,
-                duration=0.0,
-                run=None,
-                info={"log": log},
-                **totals,
-            )
-        chunks.append((res, m))
-        if last:
-            break
-        i = m - 1
-        state = WheelState(
-            res.steer[i].copy(),
-            res.steer_rate[i].copy(),
-            res.speed[i].copy(),
-            res.speed_rate[i].copy(),
-        )
-        guess = ocp.shift(res.guess, m)
-        k0 += m
+    loop = _spliced if method == "splice" else _receding
+    out = loop(wins, cmd, state, window, lookahead, progress)
+    totals: dict[str, Any] = {
+        "mode": "track",
+        "build_time": 0.0 if wins.ocp is None else wins.ocp.build_s,
+        "solve_time": wins.solve_s,
+        "iterations": wins.iters,
+        "solves": wins.tries,
+    }
+    if isinstance(out, tuple):
+        k0, res = out
+        return wins.failure(k0, res, {"mode": "track", "build_time": totals["build_time"]})
     settings = {
         "mode": "track",
+        "method": method,
         "window": window,
         "lookahead": lookahead,
         "track_floor": TRACK_FLOOR,
@@ -336,28 +531,26 @@ def plan_commands(
         "options": options,
         "solver": solver,
     }
-    totals.update(solve_time=solve_s, iterations=iters, solves=tries)
-    out = _track_result(platform, chunks, cmd, cmd_raw, steer0, scenario, settings, log, totals)
-    out.info["cached"] = cached
-    return out
+    res_out = _track_result(platform, out, cmd, cmd_raw, steer0, scenario, settings, wins, totals)
+    res_out.info["cached"] = wins.cached
+    return res_out
 
 
 def _track_result(
     platform: Platform,
-    chunks: list[tuple[OCPResult, int]],
+    parts: list[_Part],
     cmd: np.ndarray,
     cmd_raw: np.ndarray,
     steer0: np.ndarray,
     scenario: str,
     settings: dict[str, Any],
-    log: list[dict[str, Any]],
+    wins: _Windows,
     totals: dict[str, Any],
 ) -> PlanResult:
-    """The run of the kept parts of the windows, checked, as a :class:`PlanResult`."""
+    """The run of the kept parts, checked, as a :class:`PlanResult`."""
     n = cmd.shape[0]
-    steer = np.vstack([c.steer[:m] for c, m in chunks])
-    speed = np.vstack([c.speed[:m] for c, m in chunks])
-    icm = np.vstack([c.icm[:m] for c, m in chunks])
+    steer, speed, icm = (np.vstack([p[i] for p in parts]) for i in range(3))
+    log = wins.log
     run, err = plan_run(
         platform,
         steer,
@@ -369,10 +562,11 @@ def _track_result(
         pose0=np.zeros(3),
         scenario=scenario,
         settings=settings,
-        extra_meta={"plan": {"mode": "track", "windows": len(chunks), "solves": log}},
+        extra_meta={"plan": {"mode": "track", "windows": len(log), "solves": log}},
     )
     probs, vals = check_plan(platform, run, execution_error=err)
-    info = {**vals, "log": log, "windows": len(chunks)}
+    exact = wins.exact_steps
+    info = {**vals, "log": log, "windows": len(log), "exact_steps": exact}
     totals["info"] = info
     if probs:
         return PlanResult(
@@ -383,9 +577,9 @@ def _track_result(
             run=None,
             **totals,
         )
-    how = (
-        "one solve" if len(chunks) == 1 else f"{len(chunks)} windows of {settings['window']} steps"
-    )
+    how = "one solve" if len(log) == 1 else f"{len(log)} windows of {settings['window']} steps"
+    if settings["method"] == "splice":
+        how = f"exact following on {exact} steps and {len(log)} windows of {settings['window']}"
     return PlanResult(
         success=True,
         status=PlanStatus.OPTIMAL,

@@ -1,0 +1,119 @@
+"""Following a command exactly, and where the limits forbid it.
+
+Wherever the wheels can follow a command exactly, the optimum of command tracking is that exact
+following (its tracking error is zero; the OCP's wheel-motion terms only regularise). Most of a
+smooth command is such: the bench's 300 s slalom-like command is exactly followable on 99 % of
+its steps, and only the start, the stops and the end need the optimiser. :func:`follow` maps a
+stretch of command to the wheel setpoints of its ICM (paper eqs. 13–23, each angle on the branch
+nearest the one before) and finds the first step at which they would break a limit; command
+tracking (:func:`~icmplan.planner.tracking.plan_commands`) solves windows around those steps
+only and splices the exact setpoints in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from icmplan.checks import motor_speed, over_limit
+from icmplan.kinematics import SINGULAR_SPEED, steering_directions, twist_to_icm, wheel_setpoints
+from icmplan.platform import Platform
+from icmplan.state import WheelState
+
+__all__ = ["Following", "follow", "state_after"]
+
+
+@dataclass(frozen=True)
+class Following:
+    """The exact setpoints of a stretch of command (see :func:`follow`).
+
+    Attributes
+    ----------
+    steer : ndarray, shape (n, W)
+        Steering angles, rad, continuous from the start state's.
+    speed : ndarray, shape (n, W)
+        Wheel speeds at the contact point, m/s.
+    icm : ndarray, shape (n, 3)
+        The command's spherical ICM ``(rho, phi, theta)``.
+    feasible : int
+        Number of leading steps within every limit (rates, accelerations, wheel speed, drive
+        motor): ``n`` when the whole stretch is.
+    """
+
+    steer: np.ndarray
+    speed: np.ndarray
+    icm: np.ndarray
+    feasible: int
+
+    def __repr__(self) -> str:
+        return f"Following(steps={self.steer.shape[0]}, feasible={self.feasible})"
+
+
+def follow(platform: Platform, state: WheelState, commands: np.ndarray) -> Following:
+    """The setpoints that make the wheels follow ``commands`` exactly from ``state``.
+
+    Each step's ICM (paper eqs. 7–9) gives every wheel its steering direction (eqs. 13–23);
+    of its two branches and their 2·pi repeats the angle nearest the previous step's is taken,
+    the previous angle kept where the wheel's axis does not move (standstill, or the ICM on
+    its steering axis), as :func:`~icmplan.kinematics.wheel_setpoints` does one step at a
+    time. The limits are those the run file counts, without tolerance: rate and acceleration
+    by finite differences from ``state`` (as the wheel modules execute them), wheel speed, and
+    the drive motor with its compensation term.
+
+    Parameters
+    ----------
+    platform : Platform
+    state : WheelState
+        The wheels before the first step.
+    commands : ndarray, shape (n, 3)
+        Twists ``(vx, vy, omega)``, robot frame, already within the command limits.
+    """
+    cmd = np.asarray(commands, dtype=float).reshape(-1, 3)
+    n = cmd.shape[0]
+    icm = np.asarray(twist_to_icm(cmd, platform.d_max)).reshape(n, 3)
+    s0, axis_speed = steering_directions(platform, icm)
+    moving = np.asarray(axis_speed) > SINGULAR_SPEED
+    # Hold the previous direction where a wheel's direction is undefined, then take the
+    # nearest branch step by step: unwrapping with period pi picks s0 + k·pi nearest the
+    # previous angle, which is what nearest_branch does for one step.
+    last = np.maximum.accumulate(np.where(moving, np.arange(n)[:, None], -1), axis=0)
+    held = np.where(
+        last >= 0, np.take_along_axis(np.asarray(s0), np.maximum(last, 0), 0), state.steer
+    )
+    steer = np.unwrap(np.vstack([state.steer, held]), period=np.pi, axis=0)[1:]
+    _, speed = wheel_setpoints(platform, icm, steer)
+    speed = np.asarray(speed, dtype=float)
+    return Following(steer, speed, icm, _feasible_steps(platform, state, steer, speed))
+
+
+def _feasible_steps(
+    platform: Platform, state: WheelState, steer: np.ndarray, speed: np.ndarray
+) -> int:
+    """Number of leading rows of the setpoints ``steer``, ``speed`` within every limit."""
+    lim, dt = platform.limits, platform.dt
+    rate = np.diff(np.vstack([state.steer, steer]), axis=0) / dt
+    accel = np.diff(np.vstack([state.steer_rate, rate]), axis=0) / dt
+    dv = np.diff(np.vstack([state.speed, speed]), axis=0) / dt
+    motor = motor_speed(platform.radii, platform.comp_factors, speed, rate)
+    bad = (
+        over_limit(rate, lim.steer_rate, 0.0)
+        | over_limit(accel, lim.steer_accel, 0.0)
+        | over_limit(speed, lim.drive_speed, 0.0)
+        | over_limit(dv, lim.drive_accel, 0.0)
+        | over_limit(motor, lim.drive_speed, 0.0)
+    )
+    return int(np.argmax(bad)) if bad.any() else len(bad)
+
+
+def state_after(
+    platform: Platform, before: WheelState, steer: np.ndarray, speed: np.ndarray
+) -> WheelState:
+    """The wheel state after executing the setpoint rows ``steer``, ``speed`` (shape (m, W),
+    m ≥ 1) exactly from ``before``: the last row, with rates by finite differences."""
+    dt = platform.dt
+    prev_s = steer[-2] if len(steer) > 1 else before.steer
+    prev_v = speed[-2] if len(speed) > 1 else before.speed
+    return WheelState(
+        steer[-1].copy(), (steer[-1] - prev_s) / dt, speed[-1].copy(), (speed[-1] - prev_v) / dt
+    )

@@ -1,0 +1,71 @@
+"""Exact following of a command (``icmplan.planner.exact``): the same setpoints as the raw
+mapping one step at a time, and the first step beyond a limit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icmplan import Platform
+from icmplan.kinematics import clamp_command, twist_to_icm, wheel_setpoints
+from icmplan.limits import limit_excess
+from icmplan.planner.exact import follow, state_after
+from icmplan.state import WheelState
+
+COB = Platform.care_o_bot_3()
+
+
+def stepwise(p: Platform, state: WheelState, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Setpoints of :func:`wheel_setpoints` step by step from ``state``, and the first step at
+    which :func:`limit_excess` reports an excess (len(cmd) if none)."""
+    steer, speed, first = [], [], len(cmd)
+    for k, c in enumerate(cmd):
+        s, v = wheel_setpoints(p, np.asarray(twist_to_icm(c, p.d_max)), state.steer)
+        s, v = np.asarray(s), np.asarray(v)
+        if first == len(cmd) and any(x > 0.0 for x in limit_excess(p, state, s, v).values()):
+            first = k
+        state = state_after(p, state, np.array([s]), np.array([v]))
+        steer.append(s)
+        speed.append(v)
+    return np.array(steer), np.array(speed), first
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_follow_is_the_raw_mapping_step_by_step(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 120
+    t = np.arange(n) * COB.dt
+    cmd = np.column_stack(
+        [0.3 * np.sin(t * rng.uniform(0.5, 3)), 0.2 * np.cos(t * rng.uniform(0.5, 3)), 0.4 * t]
+    )
+    cmd[rng.integers(0, n, 5)] = 0.0  # standstills: the angles are held
+    cmd[60:] *= -1.0 if seed % 2 else 1.0  # a reversal in half the cases
+    cmd, _ = clamp_command(COB, cmd)
+    state = WheelState.at_rest(COB, rng.uniform(-1, 1, COB.n_wheels))
+    f = follow(COB, state, cmd)
+    steer, speed, first = stepwise(COB, state, cmd)
+    np.testing.assert_allclose(f.steer, steer, atol=1e-12)
+    np.testing.assert_allclose(f.speed, speed, atol=1e-12)
+    assert f.feasible == first
+    assert f.icm.shape == (n, 3) and "feasible" in repr(f)
+
+
+def test_a_gentle_command_is_feasible_throughout_and_a_jump_is_not() -> None:
+    n = 100
+    cmd = np.tile([0.2, 0.0, 0.0], (n, 1)) * np.minimum(np.arange(n) / 50.0, 1.0)[:, None]
+    f = follow(COB, WheelState.at_rest(COB), cmd)
+    assert f.feasible == n
+    np.testing.assert_allclose(f.steer, 0.0)  # forward: the wheels stay at 0
+    cmd[70:] = [0.0, 0.2, 0.0]  # sideways at once: a quarter turn in one step
+    assert follow(COB, WheelState.at_rest(COB), cmd).feasible == 70
+
+
+def test_state_after_takes_rates_by_finite_differences() -> None:
+    before = WheelState.at_rest(COB)
+    steer = np.array([[0.1] * 4, [0.3] * 4])
+    speed = np.array([[0.0] * 4, [0.05] * 4])
+    st = state_after(COB, before, steer, speed)
+    np.testing.assert_allclose(st.steer_rate, 0.2 / COB.dt)
+    np.testing.assert_allclose(st.speed_rate, 0.05 / COB.dt)
+    one = state_after(COB, before, steer[:1], speed[:1])
+    np.testing.assert_allclose(one.steer_rate, 0.1 / COB.dt)
