@@ -404,7 +404,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         figure_paths = [args.figures / f"plan_{n}.png" for n in ("path", "steering", "drive")]
         for path in figure_paths:
             check_writable(path)
-    progress = Progress(f"plan {scenario.name} (solves)", delay=0.0)
+    progress = Progress(f"plan {scenario.name}", delay=0.0)
     try:
         cache = None if args.cache is None else _cache_dir(args.cache)
         result = plan(platform, scenario, progress=progress, cache=cache)

@@ -198,6 +198,24 @@ def test_shift_moves_stages_and_continues_the_last_with_the_dynamics(cob: Platfo
     assert float(np.max(miss[last])) < 1e-2
 
 
+def test_a_long_shift_brakes_the_steering_instead_of_turning_on(cob: Platform) -> None:
+    # Shifting by most of the horizon (the planner's windows): continuing at constant
+    # acceleration would run the wheels up to their rate bound; tail="brake" stops them.
+    n = 30
+    ocp = OCP(OCPSpec(cob, horizon=n))
+    cmds = np.tile([0.3, 0.0, 0.0], (n, 1))
+    cmds[-8:] = [0.0, 0.3, 0.6]  # the plan ends turning
+    res = ocp.solve(WheelState.at_rest(cob), cmds)
+    assert res.success, res.status
+    assert np.max(np.abs(res.steer_rate[-1])) > 0.5
+    lay = ocp.layout
+    brake = ocp.shift(res.guess, 25, tail="brake").x
+    cont = ocp.shift(res.guess, 25).x
+    np.testing.assert_allclose(brake[lay.rate[-1]], 0.0, atol=1e-12)
+    assert np.max(np.abs(cont[lay.rate[-1]])) > np.max(np.abs(res.steer_rate[-1]))
+    np.testing.assert_array_equal(brake[: 5 * ocp.n_stage], res.guess.x[25 * ocp.n_stage :])
+
+
 def test_terminal_rest_for_the_planner(cob: Platform) -> None:
     n = 40
     ocp = OCP(OCPSpec(cob, horizon=n, terminal="rest", weights=Weights()))

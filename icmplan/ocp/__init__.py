@@ -67,7 +67,7 @@ the solver option defaults), :mod:`~icmplan.ocp.layout` (where everything sits i
 """
 
 from icmplan.ocp.layout import NLP, Guess, OCPLayout, OCPResult, SolveStatus
-from icmplan.ocp.problem import OCP
+from icmplan.ocp.problem import OCP, ShiftTail
 from icmplan.ocp.spec import FATROP_DEFAULTS as FATROP_DEFAULTS
 from icmplan.ocp.spec import HPIPM_DEFAULTS as HPIPM_DEFAULTS
 from icmplan.ocp.spec import IPOPT_DEFAULTS as IPOPT_DEFAULTS
@@ -91,6 +91,7 @@ __all__ = [
     "OCPResult",
     "OCPSpec",
     "Parametrisation",
+    "ShiftTail",
     "SolveStatus",
     "Solver",
     "Terminal",

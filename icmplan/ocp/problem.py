@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -18,7 +18,11 @@ from icmplan.ocp.spec import RTI_TOL, OCPSpec
 from icmplan.platform import Platform
 from icmplan.state import WheelState
 
-__all__ = ["OCP"]
+__all__ = ["OCP", "ShiftTail"]
+
+#: How :meth:`OCP.shift` fills the freed stages: continue at constant accelerations on one
+#: ICM (the MPC's one-step shift) or brake each wheel's steering (long shifts).
+ShiftTail = Literal["continue", "brake"]
 
 
 class OCP:
@@ -254,15 +258,20 @@ class OCP:
             return u
         return np.array([math.atan2(u[1], u[0]), math.asin(float(np.clip(u[2], -1, 1)))])
 
-    def shift(self, guess: Guess, steps: int = 1) -> Guess:
+    def shift(self, guess: Guess, steps: int = 1, tail: ShiftTail = "continue") -> Guess:
         """The guess advanced by ``steps`` nodes (receding horizon).
 
-        The freed stages at the end continue the last one consistently with the dynamics:
-        the steering brakes toward rest at the acceleration limit (zero rate within one step
-        when it can, so the angles and with them the parallel constraints are held), the drive
-        speed, rho and the ICM direction are held. Repeating the last stage verbatim instead
-        would leave a dynamics gap of ``dt·steer_accel·alpha`` when the plan ends in a turn,
-        which IPOPT needs many iterations to close (notes/ocp.md).
+        The freed stages at the end continue the last one consistently with the dynamics.
+        ``tail="continue"`` (the MPC's one-step shift): at constant accelerations on the ICM
+        the wheels agree on best (:meth:`_coordinated_stage`; the per-wheel braking below
+        where that does not apply). ``tail="brake"`` (long shifts, e.g. the planner's windows
+        of hundreds of nodes, where constant accelerations would run the wheels to their rate
+        bounds and keep them turning: a 60 s plan took 2702 IPOPT iterations from such guesses
+        against 258): the steering brakes toward rest at the acceleration limit (zero rate
+        within one step when it can, so the angles and with them the parallel constraints are
+        held), the drive speed, rho and the ICM direction are held. Repeating the last stage
+        verbatim instead would leave a dynamics gap of ``dt·steer_accel·alpha`` when the plan
+        ends in a turn, which IPOPT needs many iterations to close (notes/ocp.md).
         """
         if steps <= 0:
             return guess
@@ -288,7 +297,7 @@ class OCP:
         dj = js * lim.steer_jerk / lim.steer_accel if self.spec.jerk else 2.0
         djv = js * lim.drive_jerk / lim.drive_accel if self.spec.jerk else 2.0
         for j in range(self.horizon - k, self.horizon):
-            if self._coordinated_stage(x, j, dj, djv):
+            if tail == "continue" and self._coordinated_stage(x, j, dj, djv):
                 continue
             r_prev = x[self.layout.rate[j - 1]] if j > 0 else x[self.layout.rate[j]]
             s_prev = x[self.layout.steer[j - 1]] if j > 0 else x[self.layout.steer[j]]

@@ -366,7 +366,7 @@ def _receding(
             break
         state = _state_of(res, m - 1)
         assert wins.ocp is not None
-        guess = wins.ocp.shift(res.guess, m)
+        guess = wins.ocp.shift(res.guess, m, tail="brake")
         k0 += m
     return parts
 
