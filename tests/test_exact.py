@@ -9,7 +9,7 @@ import pytest
 from icmplan import Platform
 from icmplan.kinematics import clamp_command, twist_to_icm, wheel_setpoints
 from icmplan.limits import limit_excess
-from icmplan.planner.exact import follow, state_after
+from icmplan.planner.exact import Following, follow, state_after
 from icmplan.state import WheelState
 
 COB = Platform.care_o_bot_3()
@@ -69,3 +69,13 @@ def test_state_after_takes_rates_by_finite_differences() -> None:
     np.testing.assert_allclose(st.speed_rate, 0.05 / COB.dt)
     one = state_after(COB, before, steer[:1], speed[:1])
     np.testing.assert_allclose(one.steer_rate, 0.1 / COB.dt)
+
+
+def test_stretch_end_is_past_the_last_excess_before_a_gap() -> None:
+    over = np.array([0, 0, 1, 0, 1, 0, 0, 0, 1, 0], dtype=bool)
+    f = Following(np.zeros((10, 4)), np.zeros((10, 4)), np.zeros((10, 3)), over)
+    assert f.feasible == 2
+    assert f.stretch_end(3) == 5  # the excess at 8 comes after a gap of three
+    assert f.stretch_end(4) == 9
+    none = Following(np.zeros((3, 4)), np.zeros((3, 4)), np.zeros((3, 3)), np.zeros(3, bool))
+    assert none.feasible == 3 and none.stretch_end(2) == 3

@@ -525,6 +525,21 @@ def test_splice_follows_exactly_and_solves_only_around_the_change() -> None:
     assert s["tracking_rms"] <= win.summary()["tracking_rms"] * 1.05 + 1e-6
 
 
+def test_a_short_stretch_gets_the_short_window() -> None:
+    # With the default window, a window before a stretch beyond the limits that ends soon
+    # after it starts has lookahead + SPLICE_SHORT_KEEP nodes (its own solver); a long
+    # stretch gets the full window.
+    from icmplan.planner.tracking import SPLICE_SHORT_KEEP, splice_window
+
+    window, lookahead = splice_window(COB)
+    cmd = step_command(400, 200, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    res = plan_commands(COB, cmd, initial_steer=follow_start(cmd))
+    assert res.success, res.message
+    assert [e["nodes"] for e in res.info["log"]] == [lookahead + SPLICE_SHORT_KEEP]
+    assert res.summary()["violations"] == 0 and res.info["exact_steps"] > 250
+    assert window > lookahead + SPLICE_SHORT_KEEP
+
+
 def test_a_command_the_wheels_can_follow_needs_no_solver() -> None:
     t = np.arange(400) * DT
     cmd = np.column_stack([0.3 + 0.05 * np.sin(t), 0.05 * np.sin(0.5 * t), 0.2 * np.cos(t)])
@@ -535,6 +550,26 @@ def test_a_command_the_wheels_can_follow_needs_no_solver() -> None:
     assert res.summary()["tracking_rms"] < 1e-12 and res.summary()["violations"] == 0
     with pytest.raises(InputError, match="tracking method"):
         plan_commands(COB, cmd, method="both")  # type: ignore[arg-type]
+
+
+def test_a_failed_splice_plan_is_planned_again_by_windows(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Exact following that lies (claims every step feasible, jumps the wheels by 1 rad each
+    # step): the independent check rejects the splice plan, and the default falls back to
+    # optimising every step; an explicit method does not.
+    from icmplan.planner import exact, tracking
+
+    def lying_follow(platform: Platform, state: Any, commands: np.ndarray) -> exact.Following:
+        n = len(commands)
+        steer = np.cumsum(np.ones((n, platform.n_wheels)), axis=0)
+        return exact.Following(steer, np.zeros_like(steer), np.zeros((n, 3)), np.zeros(n, bool))
+
+    monkeypatch.setattr(tracking, "follow", lying_follow)
+    cmd = step_command(40, 20, (0.3, 0.0, 0.0), (0.3, 0.0, 0.4))
+    spliced = plan_commands(COB, cmd, method="splice")
+    assert not spliced.success and spliced.status == "check_failed"
+    res = plan_commands(COB, cmd)
+    assert res.success and "splice method failed" in res.message
+    assert res.run is not None and res.run.meta["controller"]["settings"]["method"] == "windows"
 
 
 def follow_start(cmd: np.ndarray) -> np.ndarray:

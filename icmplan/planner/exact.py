@@ -36,15 +36,35 @@ class Following:
         Wheel speeds at the contact point, m/s.
     icm : ndarray, shape (n, 3)
         The command's spherical ICM ``(rho, phi, theta)``.
-    feasible : int
-        Number of leading steps within every limit (rates, accelerations, wheel speed, drive
-        motor): ``n`` when the whole stretch is.
+    over : ndarray of bool, shape (n,)
+        Steps at which these setpoints, executed as they are from the step before, break a
+        limit (rates, accelerations, wheel speed, drive motor).
     """
 
     steer: np.ndarray
     speed: np.ndarray
     icm: np.ndarray
-    feasible: int
+    over: np.ndarray
+
+    @property
+    def feasible(self) -> int:
+        """Number of leading steps within every limit: ``n`` when the whole stretch is."""
+        return int(np.argmax(self.over)) if self.over.any() else len(self.over)
+
+    def stretch_end(self, gap: int) -> int:
+        """One past the last step beyond a limit of the stretch that starts at
+        :attr:`feasible`, a stretch ending where ``gap`` steps within the limits follow
+        (``feasible`` itself when there is none)."""
+        k = self.feasible
+        n = len(self.over)
+        end = k
+        while k < n:
+            if self.over[k]:
+                end = k + 1
+            elif k - end >= gap - 1:
+                break
+            k += 1
+        return end
 
     def __repr__(self) -> str:
         return f"Following(steps={self.steer.shape[0]}, feasible={self.feasible})"
@@ -84,13 +104,14 @@ def follow(platform: Platform, state: WheelState, commands: np.ndarray) -> Follo
     steer = np.unwrap(np.vstack([state.steer, held]), period=np.pi, axis=0)[1:]
     _, speed = wheel_setpoints(platform, icm, steer)
     speed = np.asarray(speed, dtype=float)
-    return Following(steer, speed, icm, _feasible_steps(platform, state, steer, speed))
+    return Following(steer, speed, icm, _over_limits(platform, state, steer, speed))
 
 
-def _feasible_steps(
+def _over_limits(
     platform: Platform, state: WheelState, steer: np.ndarray, speed: np.ndarray
-) -> int:
-    """Number of leading rows of the setpoints ``steer``, ``speed`` within every limit."""
+) -> np.ndarray:
+    """The rows of the setpoints ``steer``, ``speed`` beyond some limit, executed from
+    ``state``."""
     lim, dt = platform.limits, platform.dt
     rate = np.diff(np.vstack([state.steer, steer]), axis=0) / dt
     accel = np.diff(np.vstack([state.steer_rate, rate]), axis=0) / dt
@@ -103,7 +124,7 @@ def _feasible_steps(
         | over_limit(dv, lim.drive_accel, 0.0)
         | over_limit(motor, lim.drive_speed, 0.0)
     )
-    return int(np.argmax(bad)) if bad.any() else len(bad)
+    return np.asarray(bad, dtype=bool)
 
 
 def state_after(

@@ -41,8 +41,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
-from dataclasses import asdict
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -64,6 +64,7 @@ __all__ = [
     "LOOKAHEAD",
     "SPLICE_KEEP",
     "SPLICE_LOOKAHEAD",
+    "SPLICE_SHORT_KEEP",
     "TRACK_FLOOR",
     "TRACK_METHOD",
     "TRACK_SOLVER",
@@ -90,6 +91,13 @@ TRACK_METHOD: TrackMethod = "splice"
 #: windows of 150/40 or 100/30 were faster but landed in poorer optima (notes/planner.md).
 SPLICE_LOOKAHEAD = 60
 SPLICE_KEEP = 190
+#: With the default window, a window before a short stretch beyond the limits (one that ends
+#: within SPLICE_SHORT_KEEP − 10 nodes of its start, as the command maps: the start
+#: and the end of the bench's command) has ``lookahead + SPLICE_SHORT_KEEP`` nodes, a second
+#: solver of its own: 10 s of the bench's command in 0.7 s of solving instead of 1.3 s, with the
+#: same plan (notes/planner.md).
+SPLICE_SHORT_KEEP = 90
+_SPLICE_MARGIN = 10
 
 #: Window and lookahead of the windows method, steps (see the module docstring). 350/150
 #: solves a 300 s command 3.2x faster but tracks it 7 % worse (notes/planner.md), and the
@@ -235,17 +243,34 @@ Seed = Literal["shifted", "hold", "command"]
 
 
 class _Windows:
-    """The solved windows of one plan: the tracking solver (built or loaded on first use), the
-    log of its solves and their totals."""
+    """The solved windows of one plan: the tracking solvers (one per horizon, built or loaded
+    on first use), the log of their solves and their totals."""
 
-    def __init__(self, platform: Platform, build: Any, n: int) -> None:
+    def __init__(self, platform: Platform, build: Callable[[int], tuple[OCP, bool]], n: int):
         self.platform, self._build, self.n = platform, build, n
-        self.ocp: OCP | None = None
-        self.cached = False
+        self.ocps: dict[int, OCP] = {}
+        self.hits: list[bool] = []
         self.log: list[dict[str, Any]] = []
         self.solve_s, self.iters, self.tries = 0.0, 0, 0
         #: Steps followed exactly, without a solve (the splice method).
         self.exact_steps = 0
+
+    def ocp(self, horizon: int) -> OCP:
+        """The OCP of ``horizon`` nodes (at most the plan's steps), built on first use."""
+        h = min(horizon, self.n)
+        if h not in self.ocps:
+            self.ocps[h], hit = self._build(h)
+            self.hits.append(hit)
+        return self.ocps[h]
+
+    @property
+    def build_s(self) -> float:
+        return sum(o.build_s for o in self.ocps.values())
+
+    @property
+    def cached(self) -> bool:
+        """Whether every solver this plan used came from the cache."""
+        return bool(self.hits) and all(self.hits)
 
     def solve(
         self,
@@ -254,6 +279,7 @@ class _Windows:
         cmd: np.ndarray,
         seeds: tuple[Seed, ...],
         keep: int,
+        horizon: int,
         *,
         shifted: Guess | None = None,
         retry_flips: bool = True,
@@ -267,9 +293,8 @@ class _Windows:
         not retry: on the bench's 300 s command every such retry of its windows kept the first
         solution, 4–45× cheaper than the other seed's; ``notes/planner.md``.)
         """
-        if self.ocp is None:
-            self.ocp, self.cached = self._build()
-        ocp, h = self.ocp, self.ocp.horizon
+        ocp = self.ocp(horizon)
+        h = ocp.horizon
         seg = cmd[k0 : k0 + h]
         if len(seg) < h:
             seg = np.vstack([seg, np.repeat(seg[-1:], h - len(seg), 0)])
@@ -300,6 +325,7 @@ class _Windows:
             {
                 "window": len(self.log),
                 "t0": k0 * self.platform.dt,
+                "nodes": h,
                 "status": res.status,
                 "iterations": res.iterations,
                 "solve_s": res.solve_ms / 1e3,
@@ -356,7 +382,8 @@ def _receding(
         m = n - k0 if last else keep
         # Over a long horizon from rest IPOPT handles the nearly feasible held wheels far
         # better than the command-seeded guess: that one is the last resort.
-        res = wins.solve(k0, state, cmd, ("shifted", "hold", "command"), m, shifted=guess)
+        seeds: tuple[Seed, ...] = ("shifted", "hold", "command")
+        res = wins.solve(k0, state, cmd, seeds, m, window, shifted=guess)
         if progress is not None:
             progress(len(wins.log), n_windows)
         if not res.success:
@@ -365,8 +392,7 @@ def _receding(
         if last:
             break
         state = _state_of(res, m - 1)
-        assert wins.ocp is not None
-        guess = wins.ocp.shift(res.guess, m, tail="brake")
+        guess = wins.ocp(window).shift(res.guess, m, tail="brake")
         k0 += m
     return parts
 
@@ -394,10 +420,13 @@ def _spliced(
     window: int,
     lookahead: int,
     progress: Progress | None,
+    short: int | None = None,
 ) -> list[_Part] | tuple[int, OCPResult]:
     """The ``"splice"`` method: exact following wherever the limits allow it, and windows of
     ``window`` nodes around the steps where they do not (see :func:`plan_commands`); the kept
-    parts, or (step, result) of a failed solve."""
+    parts, or (step, result) of a failed solve. With ``short``, a window that starts from
+    exact following before a stretch beyond the limits short enough to be spliced back within
+    ``short − lookahead`` nodes has ``short`` nodes instead."""
     platform, n = wins.platform, wins.n
     parts: list[_Part] = []
     on_path = False  # the state is one exact following reached (or spliced back onto)
@@ -415,15 +444,20 @@ def _spliced(
             wins.exact_steps += m
             state = state_after(platform, state, f.steer[:m], f.speed[:m])
             on_path = True
-        last = k0 + window >= n
-        hi = n - k0 if last else window - lookahead
+        size = window
+        if short is not None and (on_path or k == 0):
+            # Nodes from the window's start to the end of the stretch, as mapped.
+            need = f.stretch_end(lookahead) - (k0 - k)
+            size = short if need <= short - lookahead - _SPLICE_MARGIN else window
+        last = k0 + size >= n
+        hi = n - k0 if last else size - lookahead
         # Seeds, measured on the bench's commands (notes/planner.md): from exact following
         # in motion the command-seeded guess (held wheels brake, and find poorer optima at
         # the stops: 300 s RMS 0.0059 against 0.0019); from rest, or continuing a window
         # whose kept end is off the command's path, the held wheels (the command-seeded guess
         # was declared infeasible there, and the previous window shifted ran to max_iter).
         seeds: tuple[Seed, ...] = ("command", "hold") if on_path else ("hold", "command")
-        res = wins.solve(k0, state, cmd, seeds, hi, retry_flips=False)
+        res = wins.solve(k0, state, cmd, seeds, hi, size, retry_flips=False)
         if progress is not None:
             progress(k0 + hi, n)
         if not res.success:
@@ -468,7 +502,8 @@ def plan_commands(
         starting ``lookahead`` steps before such a step, the exact setpoints spliced back in
         as soon as exact following is within the limits again for ``lookahead`` steps.
         ``"windows"`` optimises every step, in windows that keep their first ``window −
-        lookahead`` nodes.
+        lookahead`` nodes. With None, a failed splice plan is planned again by
+        ``"windows"`` (its message says so).
     window, lookahead : int or None
         Window size and lookahead, steps (None: :func:`splice_window` of the platform for
         ``"splice"``, :data:`WINDOW` and :data:`LOOKAHEAD` for ``"windows"``).
@@ -488,10 +523,38 @@ def plan_commands(
         ``mode="track"``; ``info["exact_steps"]`` counts the steps followed exactly without a
         solve.
     """
-    method = method or TRACK_METHOD
-    if method not in ("splice", "windows"):
-        raise InputError(f"plan: unknown tracking method {method!r} (splice, windows)")
+    chosen = method or TRACK_METHOD
+    if chosen not in ("splice", "windows"):
+        raise InputError(f"plan: unknown tracking method {chosen!r} (splice, windows)")
+    args = (platform, commands, initial_steer, scenario, progress)
+    rest = (weights, options, cache, solver)
+    res = _plan_track(*args, chosen, window, lookahead, *rest)
+    if res.success or method is not None or chosen != "splice":
+        return res
+    # The default method failed (a window's solve, or the check): optimise every step.
+    alt = _plan_track(*args, "windows", None, None, *rest)
+    if not alt.success:
+        return res
+    return replace(alt, message=f"{alt.message} (the splice method failed: {res.message})")
+
+
+def _plan_track(
+    platform: Platform,
+    commands: Any,
+    initial_steer: Any,
+    scenario: str,
+    progress: Progress | None,
+    method: TrackMethod,
+    window: int | None,
+    lookahead: int | None,
+    weights: Weights | None,
+    options: Mapping[str, Any] | None,
+    cache: SolverCache | str | Path | None,
+    solver: TrackSolver | None,
+) -> PlanResult:
+    """:func:`plan_commands` by one method."""
     default = splice_window(platform) if method == "splice" else (WINDOW, LOOKAHEAD)
+    default_window = window is None
     window = default[0] if window is None else window
     lookahead = default[1] if lookahead is None else lookahead
     cmd_raw, steer0 = _check_inputs(platform, commands, initial_steer, window, lookahead)
@@ -503,17 +566,17 @@ def plan_commands(
     options = {**base, **(options or {})}
     if solver not in ("ipopt", "fatrop"):
         raise InputError(f"plan: unknown tracking solver {solver!r} (ipopt, fatrop)")
-    horizon = min(n, window)
     store = as_cache(cache)
-    wins = _Windows(
-        platform, lambda: track_ocp(platform, horizon, weights, options, store, solver), n
-    )
+    wins = _Windows(platform, lambda h: track_ocp(platform, h, weights, options, store, solver), n)
     state = WheelState.at_rest(platform, steer0)
-    loop = _spliced if method == "splice" else _receding
-    out = loop(wins, cmd, state, window, lookahead, progress)
+    if method == "splice":
+        short = lookahead + SPLICE_SHORT_KEEP if default_window else None
+        out = _spliced(wins, cmd, state, window, lookahead, progress, short)
+    else:
+        out = _receding(wins, cmd, state, window, lookahead, progress)
     totals: dict[str, Any] = {
         "mode": "track",
-        "build_time": 0.0 if wins.ocp is None else wins.ocp.build_s,
+        "build_time": wins.build_s,
         "solve_time": wins.solve_s,
         "iterations": wins.iters,
         "solves": wins.tries,
