@@ -640,9 +640,10 @@ def _track_result(
             run=None,
             **totals,
         )
-    how = "one solve" if len(log) == 1 else f"{len(log)} windows of {settings['window']} steps"
+    sizes = "/".join(str(h) for h in sorted({e["nodes"] for e in log}))
+    how = "one solve" if len(log) == 1 else f"{len(log)} windows of {sizes} steps"
     if settings["method"] == "splice":
-        how = f"exact following on {exact} steps and {len(log)} windows of {settings['window']}"
+        how = f"exact following on {exact} steps and {len(log)} windows of {sizes or 0} steps"
     return PlanResult(
         success=True,
         status=PlanStatus.OPTIMAL,
