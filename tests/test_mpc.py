@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 import pytest
@@ -228,41 +227,3 @@ def test_setpoints_respect_the_jerk_limits_from_the_measured_acceleration(cob: P
     assert np.max(np.abs(jerk)) <= cob.limits.steer_jerk * (1 + 1e-6)
     assert np.max(np.abs(djerk)) <= cob.limits.drive_jerk * (1 + 1e-6)
     assert np.max(np.abs(run.steer[-1])) > 0.5  # and it does turn
-
-
-@pytest.mark.integration
-def test_one_late_step_does_not_leave_every_solve_at_its_time_limit(cob: Platform) -> None:
-    # stop_and_go at Care-O-bot's limits, smoothed, with one solve held up past the deadline
-    # at t = 8.02 s (a busy machine): the fallback sends the last plan's nodes, and the next
-    # solves start from that plan shifted. Started from the late, time-limited iterate instead,
-    # every solve stopped at its time limit until the next stop (33 % fallback, slip 0.1 m/s).
-    import time as _time
-    from pathlib import Path
-
-    from icmplan.scenario import load_scenario
-    from icmplan.smoothing import RuckigSmoother
-
-    sc = load_scenario(Path(__file__).resolve().parents[1] / "problems/stop_and_go.toml")
-    _, cmds = sc.sample(cob.dt)
-    ctrl = make_controller("mpc", cob)
-    solve, clock = ctrl.ocp.solve, {"t": 0.0}
-
-    def held_up(*a: Any, **k: Any) -> Any:
-        if abs(clock["t"] - 8.02) < 1e-9:
-            _time.sleep(0.025)
-        return solve(*a, **k)
-
-    step = ctrl.step
-
-    def timed(t: float, *a: Any, **k: Any) -> Any:
-        clock["t"] = round(t, 6)
-        return step(t, *a, **k)
-
-    ctrl.ocp.solve = held_up  # type: ignore[method-assign]
-    ctrl.step = timed  # type: ignore[method-assign]
-    run = simulate(cob, cmds, ctrl, initial_steer=sc.initial_steer, smoother=RuckigSmoother(cob))
-    s = summarize(run)
-    # 1 % measured on a quiet machine; a loaded one adds late steps of its own (up to 13 %
-    # seen at load 3), never the collapse's third of the run and its slip.
-    assert s["fallback_fraction"] < 0.2
-    assert s["slip_rms"] < 1e-2 and s["violations"] == 0

@@ -117,9 +117,6 @@ class _Plan:
     direction: np.ndarray
     icm: np.ndarray
     next: int = 1
-    #: The solve's solution as a starting point: while the wheels follow this plan (the
-    #: fallback sends its next nodes), the next solve starts from it shifted to now.
-    guess: Guess | None = None
 
 
 class _SolveThread:
@@ -285,9 +282,7 @@ class MPCController:
             if res.success or res.code in _ITERATES:
                 # The first node put exactly on its ICM; a solve stopped at its time limit (or
                 # stalled) is used only so.
-                plan = _Plan(
-                    res.steer, res.speed, res.rho, res.direction, res.icm, next=0, guess=res.guess
-                )
+                plan = _Plan(res.steer, res.speed, res.rho, res.direction, res.icm, next=0)
                 node = self._node(plan, 0)
                 if node is not None and not self._check(*node, state, acc):
                     (steer, speed), coordinated = node, True
@@ -365,7 +360,7 @@ class MPCController:
 
     def _collect_late(self) -> None:
         """A late solve that has finished since: its plan, shifted to now, warm-starts the
-        next solve (a time-limited one only when the wheels follow no plan).
+        next solve.
 
         A loop paced at the control period gives a late solve the rest of the period to
         finish; the simulator calls the steps back to back, so a late solve is first waited
@@ -384,9 +379,7 @@ class MPCController:
             res = fut.result()
         except Exception:  # a failed late solve only loses its warm start
             return
-        # A time-limited iterate only where the wheels follow no plan: while they follow the
-        # last plan (the fallback sends its nodes), the guess is that plan shifted.
-        if res.success or (res.code in _ITERATES and self._plan is None):
+        if res.success or res.code in _ITERATES:
             self._guess = self.ocp.shift(res.guess, age + 1)
 
     def _fallback_step(
@@ -405,10 +398,10 @@ class MPCController:
         limits. Both are ``Mode.FALLBACK``; between them, a solve stopped at its time limit
         whose first node is nearly coordinated sends that (:meth:`_near_iterate`).
 
-        The next solve starts from the last plan shifted to now when its node was sent (the
-        wheels are where that plan put them), else from this step's late (or stopped at the
-        budget) solution or rejected real-time iteration shifted, which converges over the
-        following steps.
+        The next solve starts from this step's late (or stopped at the budget) solution or
+        rejected real-time iteration shifted, which converges over the following steps (the
+        last plan shifted, a feasible start when its node was sent, is one for the old
+        command: after a command step the solves started from it all ran late).
         The multipliers are kept: without them (the active-set guess) IPOPT needs ~10 more
         iterations, and the next step is late too (notes/mpc.md)."""
         info: dict[str, Any] = {"reason": reason}
@@ -423,14 +416,7 @@ class MPCController:
         usable = res is not None and (
             res.success or res.code in _ITERATES or (self.ocp.spec.rti and res.iterations > 0)
         )
-        plan = self._plan
-        if info.get("fallback") == "plan" and plan is not None and plan.guess is not None:
-            # The wheels follow the last plan: start from it, shifted to now. A time-limited
-            # iterate, shifted, starts from where the wheels are not; from it every solve
-            # stopped at its time limit again (stop_and_go after one late step: 33 % fallback
-            # to the next stop, slip 0.1 m/s; notes/mpc.md, ninth session).
-            self._guess = self.ocp.shift(plan.guess, plan.next)
-        elif usable:
+        if usable:
             assert res is not None
             self._guess = self.ocp.shift(res.guess)
         elif self._guess is not None:
