@@ -572,6 +572,14 @@ def test_a_failed_splice_plan_is_planned_again_by_windows(monkeypatch: pytest.Mo
     assert res.run is not None and res.run.meta["controller"]["settings"]["method"] == "windows"
 
 
+def test_a_failed_window_is_a_result_not_an_exception() -> None:
+    cmd = step_command(60, 30, (0.3, 0.0, 0.0), (0.0, 0.3, 0.4))  # needs a window
+    for method in ("windows", None):
+        res = plan_commands(COB, cmd, method=method, options={"max_iter": 1})
+        assert not res.success and res.status == "solver_failed" and res.run is None
+        assert res.message.startswith("window 1 (t = ") and res.mode == "track"
+
+
 def follow_start(cmd: np.ndarray) -> np.ndarray:
     """The steering angles of the first moving row of ``cmd`` (so that no wheel must turn at
     the start)."""

@@ -334,8 +334,11 @@ class _Windows:
         )
         return res
 
-    def failure(self, k0: int, res: OCPResult, totals: dict[str, Any]) -> PlanResult:
+    def failure(self, k0: int, res: OCPResult) -> PlanResult:
+        """The result of a plan whose window at step ``k0`` failed with ``res``."""
         return PlanResult(
+            mode="track",
+            build_time=self.build_s,
             success=False,
             status=PlanStatus.SOLVER_FAILED,
             message=f"window {len(self.log)} (t = {k0 * self.platform.dt:g} s): "
@@ -346,7 +349,6 @@ class _Windows:
             duration=0.0,
             run=None,
             info={"log": self.log},
-            **totals,
         )
 
 
@@ -574,6 +576,8 @@ def _plan_track(
         out = _spliced(wins, cmd, state, window, lookahead, progress, short)
     else:
         out = _receding(wins, cmd, state, window, lookahead, progress)
+    if isinstance(out, tuple):
+        return wins.failure(*out)
     totals: dict[str, Any] = {
         "mode": "track",
         "build_time": wins.build_s,
@@ -581,9 +585,6 @@ def _plan_track(
         "iterations": wins.iters,
         "solves": wins.tries,
     }
-    if isinstance(out, tuple):
-        k0, res = out
-        return wins.failure(k0, res, {"mode": "track", "build_time": totals["build_time"]})
     settings = {
         "mode": "track",
         "method": method,
