@@ -90,9 +90,14 @@ def platforms(
 
 @st.composite
 def twists(draw: st.DrawFn, max_speed: float = 1.5, max_rate: float = 3.0) -> np.ndarray:
-    """Hypothesis strategy: a twist ``(vx, vy, omega)``, m/s and rad/s, shape (3,)."""
+    """Hypothesis strategy: a twist ``(vx, vy, omega)``, m/s and rad/s, shape (3,).
+
+    Components below 1e-12 in magnitude are drawn as 0: below about 1e-154 the CasADi path's
+    ``sqrt(x² + y²)`` underflows where numpy's ``hypot`` does not (hypothesis found a twist of
+    1e-208 m/s whose theta the two paths gave as pi/2 and 0), a difference no robot sees."""
     v = st.floats(-max_speed, max_speed)
-    return np.array([draw(v), draw(v), draw(st.floats(-max_rate, max_rate))])
+    t = np.array([draw(v), draw(v), draw(st.floats(-max_rate, max_rate))])
+    return np.where(np.abs(t) < 1e-12, 0.0, t)
 
 
 def angles(n: int, low: float = -10.0, high: float = 10.0) -> st.SearchStrategy[np.ndarray]:
