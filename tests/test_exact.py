@@ -24,7 +24,8 @@ def stepwise(p: Platform, state: WheelState, cmd: np.ndarray) -> tuple[np.ndarra
         s, v = np.asarray(s), np.asarray(v)
         if first == len(cmd) and any(x > 0.0 for x in limit_excess(p, state, s, v).values()):
             first = k
-        state = state_after(p, state, np.array([s]), np.array([v]))
+        # Rates by finite differences, written out (not state_after, tested below).
+        state = WheelState(s, (s - state.steer) / p.dt, v, (v - state.speed) / p.dt)
         steer.append(s)
         speed.append(v)
     return np.array(steer), np.array(speed), first
