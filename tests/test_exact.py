@@ -1,4 +1,4 @@
-"""Exact following of a command (``icmplan.planner.exact``): the same setpoints as the raw
+"""Exact following of a command (``icmplan.exact``): the same setpoints as the raw
 mapping one step at a time, and the first step beyond a limit."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from icmplan import Platform
+from icmplan.exact import Following, follow, state_after
 from icmplan.kinematics import clamp_command, twist_to_icm, wheel_setpoints
 from icmplan.limits import limit_excess
-from icmplan.planner.exact import Following, follow, state_after
 from icmplan.state import WheelState
 
 COB = Platform.care_o_bot_3()

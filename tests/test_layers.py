@@ -51,6 +51,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "checks",
             "fileio",
             "limits",
+            "exact",
             "bag",
             "bag_messages",
             "urdf",

@@ -501,8 +501,8 @@ def test_splice_follows_exactly_and_solves_only_around_the_change() -> None:
     # exactly: the splice method follows the command exactly up to its window (starting
     # `lookahead` steps before the first step exact following cannot make), solves around
     # the change only, and follows exactly again after it.
+    from icmplan.exact import follow
     from icmplan.kinematics import clamp_command
-    from icmplan.planner.exact import follow
     from icmplan.state import WheelState
 
     cmd = step_command(300, 150, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
@@ -556,7 +556,8 @@ def test_a_failed_splice_plan_is_planned_again_by_windows(monkeypatch: pytest.Mo
     # Exact following that lies (claims every step feasible, jumps the wheels by 1 rad each
     # step): the independent check rejects the splice plan, and the default falls back to
     # optimising every step; an explicit method does not.
-    from icmplan.planner import exact, tracking
+    from icmplan import exact
+    from icmplan.planner import tracking
 
     def lying_follow(platform: Platform, state: Any, commands: np.ndarray) -> exact.Following:
         n = len(commands)

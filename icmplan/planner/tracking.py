@@ -9,7 +9,7 @@ command; the wheel-motion terms tiny), so the plan minimises the metric it is ju
 Two methods (:data:`TrackMethod`):
 
 * ``"splice"`` (the default): wherever the wheels can follow the command exactly, that is the
-  optimum (zero error), and it costs no solve: :func:`~icmplan.planner.exact.follow` maps the
+  optimum (zero error), and it costs no solve: :func:`~icmplan.exact.follow` maps the
   command to its setpoints and finds the first step at which they would break a limit. A window
   of the :class:`~icmplan.ocp.OCP` is solved from ``lookahead`` steps before that step (knowing
   the future, the plan starts turning the wheels early), and exact following takes over again at
@@ -50,11 +50,11 @@ from typing import Any, Literal
 import numpy as np
 
 from icmplan.errors import InputError
+from icmplan.exact import follow, state_after
 from icmplan.kinematics import clamp_command
 from icmplan.ocp import FATROP_DEFAULTS, IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
 from icmplan.planner.cache import SolverCache, as_cache
 from icmplan.planner.check import check_plan
-from icmplan.planner.exact import follow, state_after
 from icmplan.planner.profiles import bang_bang_steps
 from icmplan.planner.result import PlanResult, PlanStatus, Progress, plan_run
 from icmplan.platform import Platform
