@@ -227,3 +227,79 @@ def test_setpoints_respect_the_jerk_limits_from_the_measured_acceleration(cob: P
     assert np.max(np.abs(jerk)) <= cob.limits.steer_jerk * (1 + 1e-6)
     assert np.max(np.abs(djerk)) <= cob.limits.drive_jerk * (1 + 1e-6)
     assert np.max(np.abs(run.steer[-1])) > 0.5  # and it does turn
+
+
+def _executed(platform: Platform, state: WheelState, sp) -> WheelState:
+    rate = (sp.steer - state.steer) / platform.dt
+    return WheelState(sp.steer, rate, sp.speed, (sp.speed - state.speed) / platform.dt)
+
+
+def test_a_followable_command_is_answered_exactly_from_its_first_step(cob: Platform) -> None:
+    """A ramp along the wheels from rest (below the deadband at first) is followed exactly:
+    zero tracking error on every step, the setpoints those of the command's ICM; with
+    ``exact=False`` the plan's first node is sent and the ramp's start is held."""
+    from icmplan.kinematics import estimate_twist
+
+    cmds = [np.array([0.008 * (k + 1), 0.0, 0.0]) for k in range(12)]
+    for exact in (True, False):
+        ctrl = MPCController(cob, MPCSettings(horizon=8, budget_ms=1e9, exact=exact))
+        state = WheelState.at_rest(cob)
+        ctrl.reset(state)
+        errs = []
+        for k, c in enumerate(cmds):
+            sp = ctrl.step(k * cob.dt, c, state)
+            assert sp.mode == Mode.OPTIMISER
+            assert sp.info["exact"] is exact
+            assert within_limits(cob, sp.steer, sp.speed, state)
+            twist, _ = estimate_twist(cob, sp.steer, sp.speed)
+            errs.append(float(np.linalg.norm(np.asarray(twist) - c)))
+            state = _executed(cob, state, sp)
+        if exact:
+            assert max(errs) < 1e-12
+        else:
+            assert errs[0] == pytest.approx(0.008)  # the deadband holds the first step
+
+
+def test_the_exact_answer_waits_until_the_whole_horizon_is_followable(cob: Platform) -> None:
+    """Wheels that reach the command's angle with a rate left over could be on its path for
+    one step only: no exact answer then (the 90° step cycled between exact steps and the
+    optimiser's recovery); and with the preview, none while a previewed step ahead cannot be
+    followed exactly."""
+    ctrl = MPCController(cob, MPCSettings(horizon=8, budget_ms=1e9))
+    w = cob.n_wheels
+    # 4 mrad short of the command's angle (driving along x), turning at 0.2 rad/s: the exact
+    # step (on the angle at the same rate) is within every limit, holding it the step after
+    # needs a jerk of 500 rad/s³ (limit 400).
+    turning = WheelState(np.full(w, -0.004), np.full(w, 0.2), np.full(w, 0.3), np.zeros(w))
+    ctrl.reset(turning)
+    sp = ctrl.step(0.0, np.array([0.3, 0.0, 0.0]), turning)
+    assert sp.mode == Mode.OPTIMISER
+    assert sp.info["exact"] is False
+    # Driving along x at 0.3 m/s; the preview turns the command by 90° in 4 steps.
+    ctrl = MPCController(cob, MPCSettings(horizon=8, budget_ms=1e9, preview=True))
+    cruise = WheelState(np.zeros(w), np.zeros(w), np.full(w, 0.3), np.zeros(w))
+    ahead = np.array([[0.3, 0.0, 0.0]] * 4 + [[0.0, 0.3, 0.0]] * 4)
+    ctrl.reset(cruise)
+    assert ctrl.step(0.0, ahead[0], cruise, ahead).info["exact"] is False
+    ctrl.reset(cruise)
+    still = np.repeat(ahead[:1], 8, axis=0)
+    sp = ctrl.step(0.0, still[0], cruise, still)
+    assert sp.info["exact"] is True
+    np.testing.assert_allclose(sp.steer, 0.0, atol=1e-15)
+    np.testing.assert_allclose(sp.speed, 0.3, atol=1e-15)
+
+
+def test_a_step_without_a_solution_follows_a_followable_command_exactly(cob: Platform) -> None:
+    """No solve in time, but the command can be followed exactly: the fallback sends the exact
+    setpoints (marked so), and the next step can fall back along the same exact plan."""
+    ctrl = MPCController(cob, MPCSettings(horizon=5, budget_ms=1e-6))
+    w = cob.n_wheels
+    state = WheelState(np.zeros(w), np.zeros(w), np.full(w, 0.3), np.zeros(w))
+    ctrl.reset(state)
+    for k in range(3):
+        sp = ctrl.step(k * cob.dt, np.array([0.3, 0.0, 0.0]), state)
+        assert sp.mode == Mode.FALLBACK
+        assert sp.info["fallback"] == "exact"
+        np.testing.assert_allclose(sp.steer, 0.0, atol=1e-15)
+        np.testing.assert_allclose(sp.speed, 0.3, atol=1e-15)
+        state = _executed(cob, state, sp)

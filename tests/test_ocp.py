@@ -12,7 +12,7 @@ import pytest
 
 from icmplan import Platform, estimate_twist, wheel_setpoints
 from icmplan.kinematics import twist_to_icm
-from icmplan.ocp import OCP, Guess, OCPSpec, Weights, ipopt_receding
+from icmplan.ocp import OCP, Guess, OCPSpec, Parametrisation, Weights, ipopt_receding
 from icmplan.state import WheelState
 
 
@@ -196,6 +196,33 @@ def test_shift_moves_stages_and_continues_the_last_with_the_dynamics(cob: Platfo
     last = lay.g_stage[n - 1]
     assert float(np.max(np.delete(miss, np.r_[last]))) < 1e-8
     assert float(np.max(miss[last])) < 1e-2
+
+
+@pytest.mark.parametrize("parametrisation", ["unit", "spherical"])
+def test_a_guess_from_wheel_setpoints_is_the_plan_they_execute(
+    cob: Platform, parametrisation: Parametrisation
+) -> None:
+    """``guess_from_wheels`` of a solved plan's nodes: the same wheel states and accelerations,
+    every row of the NLP met (the ICM direction and rho from the nodes' twists), the
+    multipliers those of the plan it is given."""
+    n = 8
+    ocp = OCP(OCPSpec(cob, horizon=n, jerk=True, parametrisation=parametrisation))
+    cmds = np.tile([0.3, 0.1, 0.2], (n, 1))
+    state = WheelState.at_rest(cob)
+    res = ocp.solve(state, cmds)
+    assert res.success, res.status
+    scaled = res.twist * np.array([1.0, 1.0, cob.d_max])
+    g = ocp.guess_from_wheels(state, res.steer, res.speed, scaled, res.guess)
+    lay = ocp.layout
+    for part in (lay.steer, lay.rate, lay.speed, lay.alpha, lay.beta):
+        np.testing.assert_allclose(g.x[part], res.guess.x[part], rtol=0, atol=1e-9)
+    assert g.lam_g is res.guess.lam_g and g.lam_x is res.guess.lam_x
+    nlp = ocp.nlp()
+    gfun = ca.Function("g", [nlp.x, nlp.p], [nlp.g])
+    gv = np.asarray(gfun(g.x, ocp.params(state, cmds))).ravel()
+    miss = np.maximum(lay.lbg - gv, 0.0) + np.maximum(gv - lay.ubg, 0.0)
+    assert float(np.max(miss)) < 1e-7
+    assert ocp.guess_from_wheels(state, res.steer, res.speed, scaled).lam_x is None
 
 
 def test_a_long_shift_brakes_the_steering_instead_of_turning_on(cob: Platform) -> None:

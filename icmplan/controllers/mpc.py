@@ -9,6 +9,14 @@ shifted plan is a centred start: :func:`icmplan.ocp.ipopt_receding`). It sends t
 node: steering angles and speeds that agree on one ICM and respect the steering-rate,
 steering-acceleration, drive-speed (with the compensation term) and drive-acceleration limits.
 
+Where the wheels can follow the command exactly -- exact following of the predicted (or
+previewed) commands over the whole horizon is within every limit from the measured state,
+jerk included, with room to brake after it (``MPCSettings.exact``, :meth:`MPCController._exact`)
+-- the step sends those exact setpoints (zero tracking error) instead of the plan's first node,
+which trades the current command against the plan's regularisers (a residual of 0.3-2 mm/s on
+commands a greedy setpoint generator follows exactly). The solve still runs: its plan is the
+warm start for the steps where the command cannot be followed.
+
 With IPOPT the OCP bounds the steering and drive jerk too (``MPCSettings.jerk``), so the
 setpoints are within every limit the Ruckig smoother knows and pass it unchanged.
 
@@ -16,6 +24,8 @@ When the solver reports failure or infeasibility, or the step reaches its time b
 solve runs in a thread the step stops waiting for at the deadline, ``MPCSettings.deadline``),
 that step is marked ``Mode.FALLBACK`` and sends
 
+* the exact setpoints, when the command can be followed exactly as above
+  (``info["fallback"] = "exact"``);
 * the last plan's next node, when the wheels executed the setpoints sent since that plan and
   the node is within the limits from the measured state: coordinated and jerk-limited like
   every node of the plan, so the wheels stay on one ICM and the next solve starts from a
@@ -42,6 +52,7 @@ import queue
 import threading
 import time
 import weakref
+from collections.abc import Callable
 from concurrent.futures import Future, wait
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -58,6 +69,7 @@ from icmplan.controllers.mpc_settings import (
 )
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
+from icmplan.exact import follow
 from icmplan.kinematics import wheel_direction, wheel_setpoints
 from icmplan.limits import clip_setpoints
 from icmplan.ocp import (
@@ -247,10 +259,18 @@ class MPCController:
         c0 = time.thread_time() if cpu else t0
         n = self.config.horizon
         acc = self._measured_accel(state)
-        cmds = self._commands(command, preview, n)
+        ahead = self._predict(command, preview, n)
+        cmds = self._deadband(ahead, previewed=self._previewed(preview))
         res: OCPResult | None = None
+        exact: list[_Plan | None] = [None]
+
+        def follow_exactly() -> None:
+            if self.config.exact:
+                exact[0] = self._exact(ahead, state, acc)
+
         if self._late is not None:
             reason = "budget: the previous solve is still running"
+            follow_exactly()
         else:
             guess = self._warm_start(state, cmds)
             # After a PID fallback (or from an unknown initial state) the wheels may agree on
@@ -271,7 +291,8 @@ class MPCController:
                     steer_accel=acc,
                 )
 
-            res, reason = self._run_solve(solve, t0)
+            # Exact following is found while the solve runs (CasADi releases the GIL).
+            res, reason = self._run_solve(solve, t0, follow_exactly)
         if res is not None:
             self.last_result = res
             if self._seeded:
@@ -298,9 +319,16 @@ class MPCController:
             if not reason and elapsed > self.budget_ms:
                 reason = f"budget: {elapsed:.2f} ms > {self.budget_ms:.2f} ms"
         if reason:
-            return self._fallback_step(t, cmds[0], state, acc, res, reason, t0)
+            return self._fallback_step(t, cmds[0], state, acc, res, reason, t0, exact[0])
         assert res is not None
-        self._guess = self.ocp.shift(res.guess)
+        icm = res.icm[0].copy()
+        if (along := exact[0]) is not None:
+            steer, speed, icm = along.steer[0], along.speed[0], along.icm[0].copy()
+            coordinated = True
+            plan = along
+            self._guess = self.ocp.shift(self._along(state, along, res.guess))
+        else:
+            self._guess = self.ocp.shift(res.guess)
         # A soft solve from uncoordinated wheels restores coordination over a few steps (the
         # steering acceleration limit): until its first node is coordinated, the next solve
         # must be soft too, else it is infeasible and falls back again.
@@ -309,7 +337,6 @@ class MPCController:
         plan.next = 1
         self._plan = None if self._soft else plan
         self._sent = (steer, speed)
-        icm = res.icm[0].copy()
         self.pid.sync(icm)
         ms = (time.perf_counter() - t0) * 1e3
         info = {
@@ -317,6 +344,7 @@ class MPCController:
             "code": res.code.value,
             "iterations": res.iterations,
             "solve_ms": res.solve_ms,
+            "exact": along is not None,
             WITHIN_LIMITS: self.ocp.spec.jerk,
         }
         return Setpoint(steer, speed, icm, Mode.OPTIMISER, ms, info)
@@ -340,17 +368,23 @@ class MPCController:
         gap = max(np.max(np.abs(steer - plan.steer[k])), np.max(np.abs(speed - plan.speed[k])))
         return (np.asarray(steer), speed) if gap <= tol else None
 
-    def _run_solve(self, solve: Any, t0: float) -> tuple[OCPResult | None, str]:
+    def _run_solve(
+        self, solve: Any, t0: float, meanwhile: Callable[[], None]
+    ) -> tuple[OCPResult | None, str]:
         """Run ``solve``: in the calling thread with the CPU clock, else in the solve thread,
-        waited for until the step's deadline (the budget less what the fallback needs). A
-        solve still running then is left to finish (IPOPT stops at its own time limit soon
-        after); its result only warm-starts a later step (:meth:`_collect_late`)."""
+        waited for until the step's deadline (the budget less what the fallback needs), with
+        ``meanwhile`` run in the calling thread before the wait. A solve still running then is
+        left to finish (IPOPT stops at its own time limit soon after); its result only
+        warm-starts a later step (:meth:`_collect_late`)."""
         if self.config.budget_clock == "cpu" or not self.config.deadline:
-            return solve(), ""
+            res = solve()
+            meanwhile()
+            return res, ""
         if self._thread is None:
             self._thread = _SolveThread()
             weakref.finalize(self, self._thread.close)
         fut = self._thread.submit(solve)
+        meanwhile()
         wait = self.budget_ms - _FALLBACK_RESERVE_MS - (time.perf_counter() - t0) * 1e3
         try:
             return fut.result(timeout=max(wait, 0.0) * 1e-3), ""
@@ -391,12 +425,15 @@ class MPCController:
         res: OCPResult | None,
         reason: str,
         t0: float,
+        exact: _Plan | None = None,
     ) -> Setpoint:
-        """A step without a new solution (``reason``): the previous plan's next node when the
-        wheels executed that plan so far and the node is within the limits from the measured
-        state (coordinated, like every node of the plan), else the PID's output clipped to the
-        limits. Both are ``Mode.FALLBACK``; between them, a solve stopped at its time limit
-        whose first node is nearly coordinated sends that (:meth:`_near_iterate`).
+        """A step without a new solution (``reason``): the ``exact`` plan's first node when
+        the predicted commands can be followed exactly (:meth:`_exact`), else the previous
+        plan's next node when the wheels executed that plan so far and the node is within the
+        limits from the measured state (coordinated, like every node of the plan), else the
+        PID's output clipped to the limits. All are ``Mode.FALLBACK``; between the last two,
+        a solve stopped at its time limit whose first node is nearly coordinated sends that
+        (:meth:`_near_iterate`).
 
         The next solve starts from this step's late (or stopped at the budget) solution or
         rejected real-time iteration shifted, which converges over the following steps (the
@@ -407,8 +444,15 @@ class MPCController:
         info: dict[str, Any] = {"reason": reason}
         if res is not None:
             info.update(status=res.status, code=res.code.value, iterations=res.iterations)
-        node = self._plan_node(state, acc)
-        if node is not None:
+        node: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        if exact is not None:
+            exact.next = 1
+            self._plan = exact
+            self._soft = False  # the wheels agree on the command's ICM
+            node = exact.steer[0], exact.speed[0], exact.icm[0].copy()
+            self.pid.sync(node[2])
+            info["fallback"] = "exact"
+        elif (node := self._plan_node(state, acc)) is not None:
             info["fallback"] = "plan"
         elif res is not None and res.code in _ITERATES:
             node = self._near_iterate(res, state, acc)
@@ -416,9 +460,11 @@ class MPCController:
         usable = res is not None and (
             res.success or res.code in _ITERATES or (self.ocp.spec.rti and res.iterations > 0)
         )
-        if usable:
-            assert res is not None
-            self._guess = self.ocp.shift(res.guess)
+        like = res.guess if usable and res is not None else None
+        if exact is not None:
+            self._guess = self.ocp.shift(self._along(state, exact, like))
+        elif like is not None:
+            self._guess = self.ocp.shift(like)
         elif self._guess is not None:
             self._guess = self.ocp.shift(self._guess)
         if node is not None:
@@ -494,7 +540,12 @@ class MPCController:
         )
 
     # ------------------------------------------------------------------ helpers
-    def _commands(self, command: np.ndarray, preview: np.ndarray | None, n: int) -> np.ndarray:
+    def _previewed(self, preview: np.ndarray | None) -> bool:
+        return preview is not None and self.config.preview and len(preview) > 0
+
+    def _predict(self, command: np.ndarray, preview: np.ndarray | None, n: int) -> np.ndarray:
+        """The commands over the horizon, shape (n, 3): previewed, else held or extrapolated
+        (``MPCSettings.predict``), before the deadband."""
         c = np.asarray(command, dtype=float).reshape(3)
         dt = self.platform.dt
         if self._last_cmd is not None:
@@ -505,8 +556,8 @@ class MPCController:
             if not jump <= _JUMP * self.platform.limits.drive_accel:
                 self._cmd_rate = np.zeros(3)
         self._last_cmd = c.copy()
-        previewed = preview is not None and self.config.preview and len(preview) > 0
-        if previewed:
+        if self._previewed(preview):
+            assert preview is not None
             rows = np.asarray(preview, dtype=float).reshape(-1, 3)[:n].copy()
             rows[0] = c
             if len(rows) < n:
@@ -521,6 +572,11 @@ class MPCController:
             rows[~ok] = c
         else:
             rows = np.repeat(c[None], n, axis=0)
+        return rows
+
+    def _deadband(self, ahead: np.ndarray, *, previewed: bool) -> np.ndarray:
+        """The commands the OCP tracks: ``ahead`` with the deadband's hysteresis applied."""
+        rows = ahead.copy()
         scale = np.array([1.0, 1.0, self.platform.d_max])
         mag = np.linalg.norm(rows * scale, axis=1)
         cfg = self.config
@@ -554,6 +610,57 @@ class MPCController:
             self._seeded = True
             return self.ocp.guess_hold(state, cmds)
         return g
+
+    def _exact(self, ahead: np.ndarray, state: WheelState, acc0: np.ndarray) -> _Plan | None:
+        """The plan that follows the predicted (or previewed) commands ``ahead`` exactly from
+        ``state`` (their ICMs' angles on the branch nearest the measured ones,
+        :func:`icmplan.exact.follow`); None unless it is feasible. Its first node answers the
+        current command with no error.
+
+        Feasible: every row within the rate, acceleration, wheel-speed and drive-motor limits
+        as the modules execute them (``follow``), the first within ``_check``'s; with the
+        jerk rows, every row's jerk within its limit (from the measured accelerations) and,
+        after the last, room to brake: a wheel at rate ``r`` accelerating at ``a`` overshoots
+        to ``r + a·|a|/(2·J)`` while its acceleration is brought to zero at the jerk limit
+        ``J`` (the same for the drive speed). A one-step test is not enough: a wheel that
+        reaches the command's angle with a rate left over is on the path for one step only,
+        and the 90° step then cycled between exact steps and the optimiser's recovery.
+
+        ``ahead`` is the command itself, not the deadband's zero: a ramp from rest that the
+        wheels can follow exactly is answered from its first step, noise at zero mostly
+        cannot be."""
+        f = follow(self.platform, state, ahead)
+        steer, speed = f.steer[0], f.speed[0]
+        if f.over.any() or self._check(steer, speed, state, acc0):
+            return None
+        if self.ocp.spec.jerk:
+            lim, dt = self.platform.limits, self.platform.dt
+            rate = np.diff(np.vstack([state.steer, f.steer]), axis=0) / dt
+            acc = np.diff(np.vstack([state.steer_rate, rate]), axis=0) / dt
+            dacc = np.diff(np.vstack([state.speed, f.speed]), axis=0) / dt
+            jerk = np.diff(np.vstack([acc0, acc]), axis=0) / dt
+            djerk = np.diff(np.vstack([state.speed_rate, dacc]), axis=0) / dt
+            tol = 1.0 + _CHECK_RTOL
+            if np.any(np.abs(jerk) > lim.steer_jerk * tol) or np.any(
+                np.abs(djerk) > lim.drive_jerk * tol
+            ):
+                return None
+            r, a = rate[-1], acc[-1]
+            v, b = f.speed[-1], dacc[-1]
+            if np.any(np.abs(r + a * np.abs(a) / (2 * lim.steer_jerk)) > lim.steer_rate) or (
+                np.any(np.abs(v + b * np.abs(b) / (2 * lim.drive_jerk)) > lim.drive_speed)
+            ):
+                return None
+        direction = ahead * np.array([1.0, 1.0, self.platform.d_max])
+        rho = np.linalg.norm(direction, axis=1)
+        return _Plan(f.steer, f.speed, rho, direction, f.icm, next=0)
+
+    def _along(self, state: WheelState, exact: _Plan, like: Guess | None) -> Guess:
+        """The exact plan as a guess (the next solve's warm start once shifted): the wheels
+        are where its first node sent them, not where the solved plan's first node would
+        have, and from the solved plan shifted the jerk rows started off by the difference
+        (after a step that sent exact setpoints the next solve needed more iterations)."""
+        return self.ocp.guess_from_wheels(state, exact.steer, exact.speed, exact.direction, like)
 
     def _check(
         self, steer: np.ndarray, speed: np.ndarray, state: WheelState, acc0: np.ndarray

@@ -133,6 +133,13 @@ class MPCSettings:
     terminal : "none" | "steer_stop" | "rest"
         Terminal condition of the OCP.
     parametrisation : "unit" | "spherical"
+    exact : bool
+        Send the setpoints that follow the current command exactly (its ICM's wheel angles and
+        speeds, :func:`icmplan.exact.follow`) instead of the plan's first node whenever
+        the solve succeeded and they are within every limit from the measured state, with room
+        to brake under the jerk limits (:meth:`MPCController._exact`). The plan's first node
+        trades the current command against the plan's regularisers; where the limits allow
+        no error, none is made. False sends the plan's first node always.
     deadband, deadband_exit : float
         Hysteresis on the command's |t*|, m/s: below ``deadband`` it is zero until it exceeds
         ``deadband_exit``.
@@ -163,6 +170,7 @@ class MPCSettings:
     lateral_accel: float | None = None
     terminal: Terminal = "none"
     parametrisation: Parametrisation = "unit"
+    exact: bool = True
     deadband: float = 0.005
     deadband_exit: float = 0.01
     barrier: float | None = RECEDING_BARRIER
@@ -191,7 +199,7 @@ class MPCSettings:
             raise setting_error(f"jerk_margin must be at most 1, got {self.jerk_margin!r}")
         _number("deadband", self.deadband)
         _number("deadband_exit", self.deadband_exit)
-        for name in ("jit", "preview", "jerk", "deadline"):
+        for name in ("jit", "preview", "jerk", "deadline", "exact"):
             if not isinstance(getattr(self, name), bool):
                 raise setting_error(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.predict not in _PREDICTIONS:

@@ -196,6 +196,52 @@ class OCP:
             s_prev, r_prev, v_prev, u_prev = s_k, r_k, v_k, u
         return Guess(x)
 
+    def guess_from_wheels(
+        self,
+        state: WheelState,
+        steer: np.ndarray,
+        speed: np.ndarray,
+        direction: np.ndarray,
+        like: Guess | None = None,
+    ) -> Guess:
+        """A guess whose nodes are the given wheel setpoints executed from ``state``.
+
+        ``steer``, ``speed`` (N, W) are the nodes' angles and speeds (rates and normalised
+        accelerations by finite differences, as the modules execute them), ``direction``
+        (N, 3) their scaled twists: each node's ICM direction is the twist's (rho its norm);
+        a zero twist keeps the previous node's direction (at rest, the wheels'). The
+        multipliers are ``like``'s (a solved plan near these setpoints), else none. The MPC
+        warm-starts from such a guess after sending the setpoints of exact following, which
+        its last plan's nodes are not."""
+        p = self.spec.platform
+        lim, dt, lay = p.limits, self.spec.step, self.layout
+        n = self.horizon
+        s = np.asarray(steer, float).reshape(n, -1)
+        v = np.asarray(speed, float).reshape(n, -1)
+        r = np.diff(np.vstack([state.steer, s]), axis=0) / dt
+        alpha = np.diff(np.vstack([state.steer_rate, r]), axis=0) / dt
+        beta = np.diff(np.vstack([state.speed, v]), axis=0) / dt
+        alpha = np.clip(alpha / lim.steer_accel, -1.0, 1.0)
+        beta = np.clip(beta / lim.drive_accel, -1.0, 1.0)
+        d = np.asarray(direction, float).reshape(n, 3)
+        rho = np.linalg.norm(d, axis=1)
+        u = np.empty_like(d)
+        u_prev = _direction_of_wheels(p, np.asarray(state.steer, float))
+        for k in range(n):  # a zero twist keeps the direction before it
+            u_prev = d[k] / rho[k] if rho[k] > 1e-12 else u_prev
+            u[k] = u_prev
+        x = np.zeros(self.n_x)
+        x[lay.alpha], x[lay.beta] = alpha, beta
+        if self._acc_states:
+            x[lay.steer_accel] = lim.steer_accel * alpha
+            x[lay.drive_accel] = lim.drive_accel * beta
+        x[lay.rho] = rho
+        x[lay.direction] = u if self.nd == 3 else self._dir_angles(u)
+        x[lay.steer], x[lay.rate], x[lay.speed] = s, r, v
+        if like is None:
+            return Guess(x)
+        return Guess(x, like.lam_x, like.lam_g)
+
     def guess_hold(self, state: WheelState, commands: np.ndarray, rho: float = 1e-3) -> Guess:
         """A nearly feasible guess: wheels held (braking any steering rate), ICM direction the
         one the wheels agree on, signed toward the first non-zero command, and a small rho
@@ -257,6 +303,11 @@ class OCP:
         if self.nd == 3:
             return u
         return np.array([math.atan2(u[1], u[0]), math.asin(float(np.clip(u[2], -1, 1)))])
+
+    @staticmethod
+    def _dir_angles(u: np.ndarray) -> np.ndarray:
+        """Rows of unit directions as the spherical parametrisation's (phi, theta)."""
+        return np.stack([np.arctan2(u[:, 1], u[:, 0]), np.arcsin(np.clip(u[:, 2], -1, 1))], 1)
 
     def shift(self, guess: Guess, steps: int = 1, tail: ShiftTail = "continue") -> Guess:
         """The guess advanced by ``steps`` nodes (receding horizon).
