@@ -135,11 +135,13 @@ class MPCSettings:
     parametrisation : "unit" | "spherical"
     exact : bool
         Send the setpoints that follow the current command exactly (its ICM's wheel angles and
-        speeds, :func:`icmplan.exact.follow`) instead of the plan's first node whenever
-        the solve succeeded and they are within every limit from the measured state, with room
-        to brake under the jerk limits (:meth:`MPCController._exact`). The plan's first node
-        trades the current command against the plan's regularisers; where the limits allow
-        no error, none is made. False sends the plan's first node always.
+        speeds, :func:`icmplan.exact.follow`) instead of the plan's first node whenever exact
+        following of the predicted (or previewed) commands over the whole horizon is within
+        every limit from the measured state, jerk included, with room to brake after it
+        (:meth:`MPCController._exact`); a step whose solve failed or came too late sends them
+        too (``Mode.FALLBACK``, ``info["fallback"] = "exact"``). The plan's first node trades
+        the current command against the plan's regularisers; where the limits allow no error,
+        none is made. False sends the plan's first node always.
     deadband, deadband_exit : float
         Hysteresis on the command's |t*|, m/s: below ``deadband`` it is zero until it exceeds
         ``deadband_exit``.
