@@ -46,12 +46,24 @@ def _accel_window(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Values reachable in one period from ``x0``: acceleration within ``±accel`` and, where
     ``a0`` (the current acceleration) is given, within ``a0 ± jerk·dt`` (the acceleration's
-    window wins where the two miss); then within ``±bound``."""
+    window wins where the two miss) and no further toward ``±bound`` than leaves room to
+    bring the acceleration to zero at the jerk limit before passing it (the jerk window wins
+    where that misses: a state without that room already); then within ``±bound``."""
     if a0 is None:
         return _window(x0, accel * dt, bound)
     a0 = np.asarray(a0, dtype=float)
     a_lo = np.clip(a0 - jerk * dt, -accel, accel)
     a_hi = np.clip(a0 + jerk * dt, -accel, accel)
+
+    # Room to brake: from x1 = x0 + a·dt the acceleration falls by at most jerk·dt a step, so
+    # x overshoots to x1 + dt·sum_k (a - k·jerk·dt) <= x1 + a²/(2·jerk) - a·dt/2 + jerk·dt²/8,
+    # which must stay within the bound (else no later setpoint is within every limit).
+    def room(gap: np.ndarray) -> np.ndarray:
+        g = np.maximum(gap - jerk * dt * dt / 8.0, 0.0)
+        return jerk * (-dt / 2.0 + np.sqrt(dt * dt / 4.0 + 2.0 * g / jerk))
+
+    a_hi = np.maximum(np.minimum(a_hi, room(bound - x0)), a_lo)
+    a_lo = np.minimum(np.maximum(a_lo, -room(bound + x0)), a_hi)
     return np.clip(x0 + a_lo * dt, -bound, bound), np.clip(x0 + a_hi * dt, -bound, bound)
 
 

@@ -866,3 +866,39 @@ def test_item11_messages_that_misled(tmp_path: Path, capsys: Any) -> None:
     code, err = cli(capsys, "sim", scen, "--controller", "raw")
     one_line_error(code, err)
     assert str(scen) in err and "initial_steer" in err
+
+
+def _braked_peak(rate: np.ndarray, accel: np.ndarray, jerk: float, amax: float, dt: float):
+    """The largest |rate| on the way to zero acceleration, braking at the jerk limit."""
+    r, a = rate.copy(), accel.copy()
+    peak = np.abs(r)
+    for _ in range(int(2 * amax / (jerk * dt)) + 2):
+        a = np.where(a > 0, np.maximum(a - jerk * dt, 0.0), np.minimum(a + jerk * dt, 0.0))
+        r = r + a * dt
+        peak = np.maximum(peak, np.abs(r))
+    return peak
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_jerk_clip_keeps_room_to_brake(seed: int) -> None:
+    """With the jerk windows, a clipped setpoint leaves the wheel a way to bring its steering
+    acceleration to zero at the jerk limit without passing the rate limit (and the drive the
+    same for its speed), from any state that had one: else no later setpoint is within every
+    limit, and the MPC's jerk-limited OCP has no feasible point (notes/mpc.md, tenth
+    session). Candidates ask for the full acceleration toward the bound."""
+    rng = np.random.default_rng(seed)
+    lim, dt, w = COB.limits, COB.dt, COB.n_wheels
+    accel = rng.uniform(-1, 1, w) * lim.steer_accel
+    rate = rng.uniform(-1, 1, w) * lim.steer_rate
+    ok = _braked_peak(rate, accel, lim.steer_jerk, lim.steer_accel, dt) <= lim.steer_rate
+    rate[~ok] *= 0.5 * rng.random()
+    accel[~ok] = 0.0  # a state with room to brake
+    state = WheelState(np.zeros(w), rate, np.zeros(w), np.zeros(w))
+    want = np.sign(rng.normal(size=w)) * lim.steer_accel
+    steer = (rate + want * dt) * dt
+    s, _ = clip_setpoints(COB, state, steer, np.zeros(w), steer_accel=accel)
+    r1 = (s - state.steer) / dt
+    a1 = (r1 - rate) / dt
+    peak = _braked_peak(r1, a1, lim.steer_jerk, lim.steer_accel, dt)
+    assert np.all(peak <= lim.steer_rate * (1 + 1e-9)), (rate, accel, r1, a1, peak)
