@@ -7,7 +7,8 @@ its steps, and only the start, the stops and the end need the optimiser. :func:`
 stretch of command to the wheel setpoints of its ICM (paper eqs. 13–23, each angle on the branch
 nearest the one before) and finds the first step at which they would break a limit; command
 tracking (:func:`~icmplan.planner.tracking.plan_commands`) solves windows around those steps
-only and splices the exact setpoints in between.
+only and splices the exact setpoints in between, and the MPC sends exact setpoints wherever
+exact following of its horizon is feasible (``MPCSettings.exact``).
 """
 
 from __future__ import annotations
