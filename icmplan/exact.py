@@ -71,7 +71,9 @@ class Following:
         return f"Following(steps={self.steer.shape[0]}, feasible={self.feasible})"
 
 
-def follow(platform: Platform, state: WheelState, commands: np.ndarray) -> Following:
+def follow(
+    platform: Platform, state: WheelState, commands: np.ndarray, accel: np.ndarray | None = None
+) -> Following:
     """The setpoints that make the wheels follow ``commands`` exactly from ``state``.
 
     Each step's ICM (paper eqs. 7–9) gives every wheel its steering direction (eqs. 13–23);
@@ -80,7 +82,8 @@ def follow(platform: Platform, state: WheelState, commands: np.ndarray) -> Follo
     its steering axis), as :func:`~icmplan.kinematics.wheel_setpoints` does one step at a
     time. The limits are those the run file counts, without tolerance: rate and acceleration
     by finite differences from ``state`` (as the wheel modules execute them), wheel speed, and
-    the drive motor with its compensation term.
+    the drive motor with its compensation term; with ``accel``, the steering and drive jerk
+    too.
 
     Parameters
     ----------
@@ -89,6 +92,10 @@ def follow(platform: Platform, state: WheelState, commands: np.ndarray) -> Follo
         The wheels before the first step.
     commands : ndarray, shape (n, 3)
         Twists ``(vx, vy, omega)``, robot frame, already within the command limits.
+    accel : ndarray, shape (W,), optional
+        The wheels' steering accelerations before the first step, rad/s²: when given, a row
+        whose steering jerk (from these) or drive jerk (from ``state.speed_rate``) exceeds its
+        limit is beyond a limit too.
     """
     cmd = np.asarray(commands, dtype=float).reshape(-1, 3)
     n = cmd.shape[0]
@@ -105,14 +112,18 @@ def follow(platform: Platform, state: WheelState, commands: np.ndarray) -> Follo
     steer = np.unwrap(np.vstack([state.steer, held]), period=np.pi, axis=0)[1:]
     _, speed = wheel_setpoints(platform, icm, steer)
     speed = np.asarray(speed, dtype=float)
-    return Following(steer, speed, icm, _over_limits(platform, state, steer, speed))
+    return Following(steer, speed, icm, _over_limits(platform, state, steer, speed, accel))
 
 
 def _over_limits(
-    platform: Platform, state: WheelState, steer: np.ndarray, speed: np.ndarray
+    platform: Platform,
+    state: WheelState,
+    steer: np.ndarray,
+    speed: np.ndarray,
+    accel0: np.ndarray | None,
 ) -> np.ndarray:
     """The rows of the setpoints ``steer``, ``speed`` beyond some limit, executed from
-    ``state``."""
+    ``state`` (the jerk too when the steering acceleration ``accel0`` before them is given)."""
     lim, dt = platform.limits, platform.dt
     rate = np.diff(np.vstack([state.steer, steer]), axis=0) / dt
     accel = np.diff(np.vstack([state.steer_rate, rate]), axis=0) / dt
@@ -125,6 +136,10 @@ def _over_limits(
         | over_limit(dv, lim.drive_accel, 0.0)
         | over_limit(motor, lim.drive_speed, 0.0)
     )
+    if accel0 is not None:
+        jerk = np.diff(np.vstack([accel0, accel]), axis=0) / dt
+        djerk = np.diff(np.vstack([state.speed_rate, dv]), axis=0) / dt
+        bad = bad | over_limit(jerk, lim.steer_jerk, 0.0) | over_limit(djerk, lim.drive_jerk, 0.0)
     return np.asarray(bad, dtype=bool)
 
 

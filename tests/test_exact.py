@@ -80,3 +80,22 @@ def test_stretch_end_is_past_the_last_excess_before_a_gap() -> None:
     assert f.stretch_end(4) == 9
     none = Following(np.zeros((3, 4)), np.zeros((3, 4)), np.zeros((3, 3)), np.zeros(3, bool))
     assert none.feasible == 3 and none.stretch_end(2) == 3
+
+
+def test_with_the_accelerations_given_the_jerk_limits_count_too() -> None:
+    # Forward from rest at 0.6 m/s² at once: a drive jerk of 30 m/s³ (limit 20) in the first
+    # step, within every other limit; at 0.2 m/s² more each step (10 m/s³) within them all.
+    n = 40
+    at_once = np.tile([0.6 * COB.dt, 0.0, 0.0], (n, 1)) * np.arange(1, n + 1)[:, None]
+    rest, still = WheelState.at_rest(COB), np.zeros(COB.n_wheels)
+    assert follow(COB, rest, at_once).feasible == n
+    assert follow(COB, rest, at_once, still).feasible == 0
+    accel = np.minimum(0.2 * np.arange(1, n + 1), 0.6)
+    gentle = np.column_stack([np.cumsum(accel * COB.dt), np.zeros(n), np.zeros(n)])
+    assert follow(COB, rest, gentle, still).feasible == n
+    # Steering: a wheel turning at 0.2 rad/s that the command holds still needs 500 rad/s³.
+    w = COB.n_wheels
+    turning = WheelState(np.full(w, -0.004), np.full(w, 0.2), np.full(w, 0.3), np.zeros(w))
+    hold = np.tile([0.3, 0.0, 0.0], (3, 1))
+    assert follow(COB, turning, hold).feasible == 3
+    assert follow(COB, turning, hold, still).feasible == 1

@@ -618,35 +618,30 @@ class MPCController:
         current command with no error.
 
         Feasible: every row within the rate, acceleration, wheel-speed and drive-motor limits
-        as the modules execute them (``follow``), the first within ``_check``'s; with the
-        jerk rows, every row's jerk within its limit (from the measured accelerations) and,
-        after the last, room to brake: a wheel at rate ``r`` accelerating at ``a`` overshoots
-        to ``r + a·|a|/(2·J)`` while its acceleration is brought to zero at the jerk limit
-        ``J`` (the same for the drive speed). A one-step test is not enough: a wheel that
+        as the modules execute them (``follow``), and with the jerk rows within the jerk limits
+        (from the measured accelerations) and, after the last row, with room to brake: a
+        wheel at rate ``r`` accelerating at ``a`` overshoots to ``r + a·|a|/(2·J)`` while its
+        acceleration is brought to zero at the jerk limit ``J`` (the same for the drive
+        speed). A one-step test is not enough: a wheel that
         reaches the command's angle with a rate left over is on the path for one step only,
         and the 90° step then cycled between exact steps and the optimiser's recovery.
 
         ``ahead`` is the command itself, not the deadband's zero: a ramp from rest that the
         wheels can follow exactly is answered from its first step, noise at zero mostly
         cannot be."""
-        f = follow(self.platform, state, ahead)
-        steer, speed = f.steer[0], f.speed[0]
-        if f.over.any() or self._check(steer, speed, state, acc0):
+        jerk = self.ocp.spec.jerk
+        f = follow(self.platform, state, ahead, acc0 if jerk else None)
+        if f.over.any() or not (np.all(np.isfinite(f.steer)) and np.all(np.isfinite(f.speed))):
             return None
-        if self.ocp.spec.jerk:
+        if jerk:
             lim, dt = self.platform.limits, self.platform.dt
-            rate = np.diff(np.vstack([state.steer, f.steer]), axis=0) / dt
-            acc = np.diff(np.vstack([state.steer_rate, rate]), axis=0) / dt
-            dacc = np.diff(np.vstack([state.speed, f.speed]), axis=0) / dt
-            jerk = np.diff(np.vstack([acc0, acc]), axis=0) / dt
-            djerk = np.diff(np.vstack([state.speed_rate, dacc]), axis=0) / dt
-            tol = 1.0 + _CHECK_RTOL
-            if np.any(np.abs(jerk) > lim.steer_jerk * tol) or np.any(
-                np.abs(djerk) > lim.drive_jerk * tol
-            ):
-                return None
-            r, a = rate[-1], acc[-1]
-            v, b = f.speed[-1], dacc[-1]
+            # The last two rates (a row before the state makes its rate the first difference).
+            s = np.vstack([state.steer - dt * state.steer_rate, state.steer, f.steer])
+            rates = np.diff(s[-3:], axis=0) / dt
+            r, a = rates[-1], (rates[-1] - rates[-2]) / dt
+            v = np.vstack([state.speed, f.speed])
+            b = (v[-1] - v[-2]) / dt
+            v = v[-1]
             if np.any(np.abs(r + a * np.abs(a) / (2 * lim.steer_jerk)) > lim.steer_rate) or (
                 np.any(np.abs(v + b * np.abs(b) / (2 * lim.drive_jerk)) > lim.drive_speed)
             ):

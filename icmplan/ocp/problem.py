@@ -302,7 +302,7 @@ class OCP:
     def _dir_vars(self, u: np.ndarray) -> np.ndarray:
         if self.nd == 3:
             return u
-        return np.array([math.atan2(u[1], u[0]), math.asin(float(np.clip(u[2], -1, 1)))])
+        return self._dir_angles(np.asarray(u, float)[None])[0]
 
     @staticmethod
     def _dir_angles(u: np.ndarray) -> np.ndarray:
