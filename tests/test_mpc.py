@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from icmplan.controllers import make_controller
 from icmplan.controllers.base import Mode, WheelState
 from icmplan.controllers.mpc import MPC_WEIGHTS, MPCController, MPCSettings
 from icmplan.errors import InputError
+from icmplan.ocp import OCP, SolveStatus
 from icmplan.runfile import summarize
 from icmplan.sim import simulate
 
@@ -46,18 +48,21 @@ def test_impossible_budget_falls_back_to_clipped_pid(cob: Platform) -> None:
     assert within_limits(cob, sp.steer, sp.speed, state)
 
 
-def test_solver_failure_falls_back_and_the_next_step_retries(cob: Platform) -> None:
+def test_solver_failure_falls_back_and_the_next_step_retries(
+    cob: Platform, monkeypatch: pytest.MonkeyPatch
+) -> None:
     ctrl = MPCController(cob, MPCSettings(horizon=5, options={"max_iter": 0}, budget_ms=1e9))
     state = WheelState.at_rest(cob)
     ctrl.reset(state)
     calls = []
-    solve = ctrl.ocp.solve
+    solve = OCP.solve
 
-    def counting(*args, **kwargs):
+    def counting(self: OCP, *args: Any, **kwargs: Any) -> Any:
         calls.append(1)
-        return solve(*args, **kwargs)
+        return solve(self, *args, **kwargs)
 
-    ctrl.ocp.solve = counting  # type: ignore[method-assign]
+    # Every OCP's: after a hold at rest the next solve is the long one (_long_ocp).
+    monkeypatch.setattr(OCP, "solve", counting)
     for k in range(3):
         sp = ctrl.step(k * cob.dt, np.array([0.5, 0.0, 0.3]), state)
         assert sp.mode == Mode.FALLBACK
@@ -303,3 +308,94 @@ def test_a_step_without_a_solution_follows_a_followable_command_exactly(cob: Pla
         np.testing.assert_allclose(sp.steer, 0.0, atol=1e-15)
         np.testing.assert_allclose(sp.speed, 0.3, atol=1e-15)
         state = _executed(cob, state, sp)
+
+
+def test_from_rest_a_solve_that_did_not_converge_holds_and_a_long_solve_follows(
+    cob: Platform, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A start from rest whose solve stops at its time limit does not leave rest on the
+    unconverged iterate: the wheels are held where they are (fallback "hold"), and the next
+    solve is the long one, warm-started from that iterate as it is (not shifted: the wheels
+    did not execute its first node)."""
+    # The regular solves stop at once; the long one has its own limit.
+    ctrl = MPCController(cob, MPCSettings(horizon=8, options={"max_wall_time": 1e-9}))
+    assert ctrl._long is not None
+    calls: list[tuple[OCP, Any, Any]] = []
+    solve = OCP.solve
+
+    def recording(self: OCP, state: WheelState, cmds: Any, guess: Any = None, **kw: Any) -> Any:
+        res = solve(self, state, cmds, guess, **kw)
+        calls.append((self, guess, res))
+        return res
+
+    monkeypatch.setattr(OCP, "solve", recording)
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    command = np.array([0.1, 0.2, 0.3])  # the wheels must turn first: not followable
+    sp = ctrl.step(0.0, command, state)
+    assert sp.mode == Mode.FALLBACK and sp.info["fallback"] == "hold"
+    np.testing.assert_array_equal(sp.steer, state.steer)
+    np.testing.assert_array_equal(sp.speed, 0.0)
+    first = calls[-1][2]
+    assert first.code is SolveStatus.TIME_LIMIT
+    state = _executed(cob, state, sp)
+    for k in range(1, 10):  # the long solve may outlast a step; the steps hold meanwhile
+        sp = ctrl.step(k * cob.dt, command, state)
+        assert within_limits(cob, sp.steer, sp.speed, state)
+        state = _executed(cob, state, sp)
+        if sp.mode == Mode.OPTIMISER:
+            break
+        assert sp.info["fallback"] == "hold"
+    assert sp.mode == Mode.OPTIMISER and np.max(np.abs(sp.speed)) > 0.0
+    ocp, guess, _ = calls[1]
+    assert ocp is ctrl._long
+    np.testing.assert_array_equal(guess.x, first.guess.x)  # the iterate as it was
+
+
+def test_on_a_plan_a_long_solve_starts_where_the_plan_puts_the_wheels(
+    cob: Platform, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Moving, with solves that do not converge: the steps send the last plan's nodes; after
+    a few of them a long solve starts from the state the plan's next nodes reach, for the
+    commands from then on, and when the wheels are there its result, as it is, warm-starts
+    the regular solve."""
+    ctrl = MPCController(cob, MPCSettings(horizon=12, exact=False, budget_ms=100.0))
+    calls: list[tuple[OCP, WheelState, Any, Any]] = []
+    solve = OCP.solve
+
+    def recording(self: OCP, state: WheelState, cmds: Any, guess: Any = None, **kw: Any) -> Any:
+        res = solve(self, state, cmds, guess, **kw)
+        calls.append((self, state, guess, res))
+        return res
+
+    monkeypatch.setattr(OCP, "solve", recording)
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    command = np.array([0.3, 0.0, 0.4])
+    t = 0.0
+    for _ in range(40):  # onto the command
+        sp = ctrl.step(t, command, state)
+        state, t = _executed(cob, state, sp), t + cob.dt
+    assert sp.mode == Mode.OPTIMISER and np.max(np.abs(sp.speed)) > 0.1
+    ctrl.ocp = ctrl.ocp.with_options({"max_iter": 0})  # the regular solves fail from now on
+    origin: WheelState | None = None
+    for k in range(12):
+        before = len(calls)
+        sp = ctrl.step(t, command, state)
+        assert sp.mode == Mode.FALLBACK and sp.info["fallback"] == "plan"
+        assert within_limits(cob, sp.steer, sp.speed, state)
+        if "long solve" in sp.info["reason"]:
+            assert origin is None and k == 3  # after three plan nodes
+            assert ctrl._late is not None
+            origin = ctrl._late[2]
+        if origin is not None and ctrl._late is None:
+            break  # its result was taken at this step, whose own solve came after it
+        state, t = _executed(cob, state, sp), t + cob.dt
+    assert origin is not None
+    long_ocp, long_state, _, long_res = calls[before - 1]
+    assert long_ocp is ctrl._long and long_state is origin and long_res.success
+    for a, b in ((state.steer, origin.steer), (state.speed, origin.speed)):
+        np.testing.assert_allclose(a, b, atol=1e-5)  # the wheels are where it started
+    regular, _, guess, _ = calls[before]
+    assert regular is ctrl.ocp and len(calls) == before + 1
+    np.testing.assert_array_equal(guess.x, long_res.guess.x)  # its plan, as it is

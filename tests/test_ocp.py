@@ -398,3 +398,21 @@ def test_layout_describes_the_nlp(cob: Platform) -> None:
     assert float(f) == pytest.approx(res.cost, abs=1e-12)
     g = np.asarray(g).ravel()
     assert np.all(g >= lay.lbg - 1e-8) and np.all(g <= lay.ubg + 1e-8)
+
+
+def test_with_options_solves_the_same_problem_with_other_solver_options(cob: Platform) -> None:
+    ocp = OCP(OCPSpec(cob, horizon=6))
+    state = WheelState.at_rest(cob)
+    cmds = np.tile([0.3, 0.1, 0.2], (6, 1))
+    same = ocp.with_options({})
+    capped = ocp.with_options({"max_iter": 1})
+    assert same.layout.n_x == ocp.layout.n_x and same.layout.n_g == ocp.layout.n_g
+    a, b = ocp.solve(state, cmds), same.solve(state, cmds)
+    assert a.success and b.success
+    np.testing.assert_array_equal(a.guess.x, b.guess.x)
+    c = capped.solve(state, cmds)
+    assert not c.success and c.iterations == 1
+    # The results are interchangeable: the capped one's iterate warm-starts the original.
+    assert ocp.solve(state, cmds, c.guess).success
+    with pytest.raises(RuntimeError, match="no symbolic NLP"):
+        OCP(ocp.spec, ocp.solver, ocp.bounds()).with_options({})

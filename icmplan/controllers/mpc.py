@@ -26,6 +26,10 @@ that step is marked ``Mode.FALLBACK`` and sends
 
 * the exact setpoints, when the command can be followed exactly as above
   (``info["fallback"] = "exact"``);
+* at rest, or next to it (stopping them within every limit in one step), the wheels held
+  where they are (``"hold"``): a solve stopped at its time limit from rest is not sent
+  either, since its first node would leave rest on a path the next solves, restarted every
+  period with two IPOPT iterations each, do not converge from;
 * the last plan's next node, when the wheels executed the setpoints sent since that plan and
   the node is within the limits from the measured state: coordinated and jerk-limited like
   every node of the plan, so the wheels stay on one ICM and the next solve starts from a
@@ -35,9 +39,19 @@ that step is marked ``Mode.FALLBACK`` and sends
   then open the OCP's coordination slacks, since the clipped PID setpoints may agree on no ICM.
 
 The next step tries the optimiser again from the current state, warm-started from the late (or,
-for the real-time iteration, the rejected) solution with its multipliers. After every optimiser
-step the PID's output is re-seeded with the ICM sent (``sync``), so a PID fallback continues
-without a bump.
+for the real-time iteration, the rejected) solution with its multipliers -- as it is, not
+shifted, when the wheels were held at rest where it started. After a hold, and after
+``_PLAN_STEPS_BEFORE_LONG`` plan nodes in a row, the next solve is a **long** one (IPOPT's
+time limit at ``_LONG_PERIODS`` budgets, in the solve thread, while the steps keep holding or
+following the plan): at rest from the current state; on a plan from the state its next
+``_LONG_PERIODS`` nodes put the wheels in, for the commands predicted from then. Its result
+warm-starts the regular solve of the step the wheels get there, and a converged plan from
+there is the fallback plan from then on. (A solve from rest toward a new ICM needs 16-35
+IPOPT iterations; restarted each period it got two and never converged: notes/mpc.md,
+eleventh session.) Only with IPOPT in the solve thread (``deadline``, wall clock).
+
+After every optimiser step the PID's output is re-seeded with the ICM sent (``sync``), so a
+PID fallback continues without a bump.
 
 A deadband with hysteresis holds the wheels at a command that is only noise around zero: a
 command whose scaled twist is below ``deadband`` is treated as zero until it exceeds
@@ -69,7 +83,7 @@ from icmplan.controllers.mpc_settings import (
 )
 from icmplan.controllers.pid import PIDController, PIDSettings
 from icmplan.errors import InputError
-from icmplan.exact import follow
+from icmplan.exact import follow, state_after
 from icmplan.kinematics import wheel_direction, wheel_setpoints
 from icmplan.limits import clip_setpoints
 from icmplan.ocp import (
@@ -90,6 +104,17 @@ _CHECK_RTOL = 1e-7
 #: A solved first node whose coordination violation (OCP.first_node_violation; m/s, or m/s
 #: per unit rho) exceeds this was not coordinated yet: the next solve stays soft.
 _COORD_TOL = 1e-9
+#: The long solve (MPCController._long): IPOPT's time limit in budgets, and how many steps
+#: ahead on the plan it starts. From rest a solve needs 16-35 iterations (45-90 ms here);
+#: restarted every period it got two and never converged.
+_LONG_PERIODS = 6
+#: Plan nodes sent in a row (solves that did not converge) before a long solve from the
+#: plan's state ahead (MPCController._solve_ahead): the plan is for the command as it was,
+#: a regular solve often converges on the next step, and following the plan meanwhile costs
+#: tracking (fig10 0.066-0.070 m/s after one plan node against 0.056-0.058).
+_PLAN_STEPS_BEFORE_LONG = 3
+#: A first node that moves the wheels by more than this (rad, m/s) leaves rest.
+_LEAVE_TOL = 1e-6
 #: SQP steps of a real-time-iteration solve that starts off its plan.
 _RTI_RECOVERY = 4
 #: IPOPT's own time limit as a share of the budget: it looks at the clock once per iteration,
@@ -117,6 +142,36 @@ _ITERATES = (SolveStatus.TIME_LIMIT, SolveStatus.STALLED)
 #: A command changing faster than this many times the drive acceleration (scaled twist, m/s²)
 #: is a jump: ``predict="extrapolate"`` holds it.
 _JUMP = 2.0
+
+
+def _at_rest(state: WheelState) -> bool:
+    """The wheels stand still: no steering rate, no speed, no drive acceleration (to
+    _ON_PLAN_TOL). A setpoint that holds them there leaves the next step's state this one."""
+    return bool(
+        np.all(np.abs(state.steer_rate) <= _ON_PLAN_TOL)
+        and np.all(np.abs(state.speed) <= _ON_PLAN_TOL)
+        and np.all(np.abs(state.speed_rate) <= _ON_PLAN_TOL)
+    )
+
+
+def _same_state(a: WheelState, b: WheelState, dt: float) -> bool:
+    """Two wheel states equal to the projection of a plan node onto its ICM (angles and
+    speeds to _PROJECT_TOL, their rates to what that makes of a difference over ``dt``)."""
+    tol, rate_tol = _PROJECT_TOL, 2.0 * _PROJECT_TOL / dt
+    return bool(
+        np.allclose(a.steer, b.steer, rtol=0.0, atol=tol)
+        and np.allclose(a.speed, b.speed, rtol=0.0, atol=tol)
+        and np.allclose(a.steer_rate, b.steer_rate, rtol=0.0, atol=rate_tol)
+        and np.allclose(a.speed_rate, b.speed_rate, rtol=0.0, atol=rate_tol)
+    )
+
+
+def _stays(state: WheelState, steer: np.ndarray, speed: np.ndarray) -> bool:
+    """The setpoint stops the wheels at their angles: the next step starts at rest there."""
+    return bool(
+        np.allclose(steer, state.steer, rtol=0.0, atol=_ON_PLAN_TOL)
+        and np.all(np.abs(speed) <= _ON_PLAN_TOL)
+    )
 
 
 @dataclass
@@ -177,6 +232,7 @@ class MPCController:
         self.budget_ms = platform.dt * 1e3 if budget is None else float(budget)
         # IPOPT stops at its own time limit, well before the step's deadline (_run_solve).
         deadline = _IPOPT_TIME_SHARE * self.budget_ms * 1e-3
+        cpu_clock = self.config.budget_clock == "cpu"
         try:
             self.ocp = OCP(self.config.ocp_spec(platform, deadline))
         except RuntimeError as exc:  # CasADi/IPOPT reject an option (one line for the user)
@@ -190,7 +246,16 @@ class MPCController:
         except TypeError as exc:
             raise InputError(f"controller 'mpc': bad pid settings: {exc}") from None
         self._thread: _SolveThread | None = None
-        self._late: tuple[Future[OCPResult], int] | None = None
+        # The solve from rest after a hold: IPOPT's time limit at _LONG_PERIODS budgets, in
+        # the solve thread only (a step never waits for it beyond its budget).
+        self._long: OCP | None = None
+        if self.config.solver == "ipopt" and self.config.deadline and not cpu_clock:
+            long_s = _IPOPT_TIME_SHARE * _LONG_PERIODS * self.budget_ms * 1e-3
+            self._long = self.ocp.with_options({"max_wall_time": long_s})
+        # A solve running after its step: its future, the steps since, the state it starts
+        # from, and the step (from its launch) whose state that is (0: the launch's; more: a
+        # long solve ahead on the plan, _solve_ahead).
+        self._late: tuple[Future[OCPResult], int, WheelState, int] | None = None
         self._returned = 0.0  # perf_counter when the last step returned
         self._clear()
         self._warm_up()
@@ -203,6 +268,8 @@ class MPCController:
         zero = np.zeros((self.config.horizon, 3))
         self.ocp.solve(rest, zero, soft=True)
         self.ocp.solve(rest, zero, soft=False)
+        if self._long is not None:
+            self._long.solve(rest, zero, soft=False)
 
     def _clear(self) -> None:
         """The per-run state: no plan yet, deadband holding, the first solve soft."""
@@ -217,6 +284,8 @@ class MPCController:
         self._cmd_rate = np.zeros(3)
         self._plan: _Plan | None = None
         self._sent: tuple[np.ndarray, np.ndarray] | None = None
+        self._long_next = False  # held at rest: the next solve is a long one
+        self._on_plan = 0  # consecutive steps that sent the last plan's nodes
 
     # ------------------------------------------------------------------ interface
     def reset(self, state: WheelState) -> None:
@@ -246,7 +315,7 @@ class MPCController:
     def step(
         self, t: float, command: np.ndarray, state: WheelState, preview: np.ndarray | None = None
     ) -> Setpoint:
-        self._collect_late()
+        self._collect_late(state)
         sp = self._step(t, command, state, preview)
         self._returned = time.perf_counter()
         return sp
@@ -259,8 +328,10 @@ class MPCController:
         c0 = time.thread_time() if cpu else t0
         n = self.config.horizon
         acc = self._measured_accel(state)
-        ahead = self._predict(command, preview, n)
-        cmds = self._deadband(ahead, previewed=self._previewed(preview))
+        previewed = self._previewed(preview)
+        further = self._predict(command, preview, n + _LONG_PERIODS)
+        ahead = further[:n]
+        cmds = self._deadband(ahead, previewed=previewed)
         res: OCPResult | None = None
         exact: list[_Plan | None] = [None]
 
@@ -271,6 +342,15 @@ class MPCController:
         if self._late is not None:
             reason = "budget: the previous solve is still running"
             follow_exactly()
+        elif (
+            self._on_plan >= _PLAN_STEPS_BEFORE_LONG
+            and not _at_rest(state)
+            and self._solve_ahead(state, further, previewed)
+        ):
+            # On the last plan after solves that did not converge: a long solve from where
+            # that plan puts the wheels _LONG_PERIODS steps on, while the steps follow it.
+            reason = "solver: a long solve from the plan's state ahead"
+            follow_exactly()
         else:
             guess = self._warm_start(state, cmds)
             # After a PID fallback (or from an unknown initial state) the wheels may agree on
@@ -280,9 +360,15 @@ class MPCController:
             soft = self._soft
             # A real-time iteration from a cold or rejected start needs a few SQP steps.
             recover = soft or self._plan is None or self._plan.next > 1
+            # Held at rest after a solve that did not converge: the long OCP (the step waits
+            # for it until its deadline, then it runs on while the steps hold) instead of
+            # restarts that each get two IPOPT iterations, too few to converge from rest.
+            ocp = self.ocp
+            if self._long is not None and self._long_next and _at_rest(state):
+                ocp = self._long
 
             def solve() -> OCPResult:
-                return self.ocp.solve(
+                return ocp.solve(
                     state,
                     cmds,
                     guess,
@@ -292,7 +378,7 @@ class MPCController:
                 )
 
             # Exact following is found while the solve runs (CasADi releases the GIL).
-            res, reason = self._run_solve(solve, t0, follow_exactly)
+            res, reason = self._run_solve(solve, t0, follow_exactly, state)
         if res is not None:
             self.last_result = res
             if self._seeded:
@@ -300,7 +386,17 @@ class MPCController:
                 self._seeded = False
             steer, speed = res.steer[0], res.speed[0]
             coordinated = False
-            if res.success or res.code in _ITERATES:
+            if (
+                res.code is SolveStatus.TIME_LIMIT
+                and self._leaves_rest(res, state)
+                and self._stop_here(state, acc) is not None
+            ):
+                # At (or next to) rest the wheels wait for a converged plan: an iterate's
+                # first node sent from there leaves rest on a path the next solves, two
+                # IPOPT iterations each, do not converge from (notes/mpc.md, eleventh
+                # session).
+                reason = f"solver: {res.status} (held at rest)"
+            elif res.success or res.code in _ITERATES:
                 # The first node put exactly on its ICM; a solve stopped at its time limit (or
                 # stalled) is used only so.
                 plan = _Plan(res.steer, res.speed, res.rho, res.direction, res.icm, next=0)
@@ -321,6 +417,8 @@ class MPCController:
         if reason:
             return self._fallback_step(t, cmds[0], state, acc, res, reason, t0, exact[0])
         assert res is not None
+        self._long_next = False
+        self._on_plan = 0
         icm = res.icm[0].copy()
         if (along := exact[0]) is not None:
             steer, speed, icm = along.steer[0], along.speed[0], along.icm[0].copy()
@@ -369,7 +467,7 @@ class MPCController:
         return (np.asarray(steer), speed) if gap <= tol else None
 
     def _run_solve(
-        self, solve: Any, t0: float, meanwhile: Callable[[], None]
+        self, solve: Any, t0: float, meanwhile: Callable[[], None], state: WheelState
     ) -> tuple[OCPResult | None, str]:
         """Run ``solve``: in the calling thread with the CPU clock, else in the solve thread,
         waited for until the step's deadline (the budget less what the fallback needs), with
@@ -389,32 +487,43 @@ class MPCController:
         try:
             return fut.result(timeout=max(wait, 0.0) * 1e-3), ""
         except TimeoutError:
-            self._late = (fut, 0)
+            self._late = (fut, 0, state, 0)
             return None, f"budget: no solution at the deadline ({self.budget_ms:g} ms)"
 
-    def _collect_late(self) -> None:
+    def _collect_late(self, state: WheelState) -> None:
         """A late solve that has finished since: its plan, shifted to now, warm-starts the
-        next solve.
+        next solve (as it is when the wheels have stood still where it started).
 
         A loop paced at the control period gives a late solve the rest of the period to
         finish; the simulator calls the steps back to back, so a late solve is first waited
         for until one period after the last step returned (that wait is not the step's)."""
         if self._late is None:
             return
-        fut, age = self._late
+        fut, age, origin, due = self._late
         idle = self.platform.dt - (time.perf_counter() - self._returned)
         if idle > 0.0 and not fut.done():
             wait([fut], timeout=idle)
         if not fut.done():
-            self._late = (fut, age + 1)
+            self._late = (fut, age + 1, origin, due)
+            return
+        if age + 1 < due:  # done before the wheels are where it starts: keep it till then
+            self._late = (fut, age + 1, origin, due)
             return
         self._late = None
         try:
             res = fut.result()
         except Exception:  # a failed late solve only loses its warm start
             return
+        if due:
+            # The next solve is a regular one from this warm start.
+            self._long_next, self._on_plan = False, 0
         if res.success or res.code in _ITERATES:
-            self._guess = self.ocp.shift(res.guess, age + 1)
+            there = _same_state(origin, state, self.platform.dt)  # where it started
+            self._guess = res.guess if there else self.ocp.shift(res.guess, age + 1 - due)
+            if due and there and res.success:
+                # A converged plan from this very state: the fallback plan from now on (a
+                # step whose own solve does not converge sends its nodes, from the first).
+                self._plan = _Plan(res.steer, res.speed, res.rho, res.direction, res.icm, 0)
 
     def _fallback_step(
         self,
@@ -445,6 +554,7 @@ class MPCController:
         if res is not None:
             info.update(status=res.status, code=res.code.value, iterations=res.iterations)
         node: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        plan_run, self._on_plan = self._on_plan, 0
         if exact is not None:
             exact.next = 1
             self._plan = exact
@@ -452,21 +562,18 @@ class MPCController:
             node = exact.steer[0], exact.speed[0], exact.icm[0].copy()
             self.pid.sync(node[2])
             info["fallback"] = "exact"
+        elif (node := self._stop_here(state, acc)) is not None:
+            # The wheels stop where they are; the next solve starts there (a long one).
+            self.pid.sync(node[2])
+            self._plan = None
+            self._long_next = True
+            info["fallback"] = "hold"
         elif (node := self._plan_node(state, acc)) is not None:
+            self._on_plan = plan_run + 1
             info["fallback"] = "plan"
         elif res is not None and res.code in _ITERATES:
             node = self._near_iterate(res, state, acc)
             info["fallback"] = "iterate"
-        usable = res is not None and (
-            res.success or res.code in _ITERATES or (self.ocp.spec.rti and res.iterations > 0)
-        )
-        like = res.guess if usable and res is not None else None
-        if exact is not None:
-            self._guess = self.ocp.shift(self._along(state, exact, like))
-        elif like is not None:
-            self._guess = self.ocp.shift(like)
-        elif self._guess is not None:
-            self._guess = self.ocp.shift(self._guess)
         if node is not None:
             steer, speed, icm = node
         else:
@@ -475,6 +582,22 @@ class MPCController:
             sp = self._pid_step(t, command, state, acc)
             steer, speed, icm = sp.steer, sp.speed, sp.icm
             info["fallback"] = "pid"
+        usable = res is not None and (
+            res.success or res.code in _ITERATES or (self.ocp.spec.rti and res.iterations > 0)
+        )
+        like = res.guess if usable and res is not None else None
+        # Stopped (or kept) at rest where they are, the wheels start the next solve where
+        # this one started: its iterate as it is continues its progress (shifted, or the
+        # exact plan's guess, every solve from rest started over and none converged).
+        stays = _stays(state, steer, speed)
+        if stays and like is not None:
+            self._guess = like
+        elif exact is not None:
+            self._guess = self.ocp.shift(self._along(state, exact, like))
+        elif like is not None:
+            self._guess = self.ocp.shift(like)
+        elif self._guess is not None:
+            self._guess = self.ocp.shift(self._guess, 0 if stays else 1)
         self._sent = (steer, speed)
         info[WITHIN_LIMITS] = self.ocp.spec.jerk  # clipped with the jerk windows too
         ms = (time.perf_counter() - t0) * 1e3
@@ -503,18 +626,80 @@ class MPCController:
         self._plan = None
         return steer, speed, icm
 
+    def _stop_here(
+        self, state: WheelState, acc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The setpoint that stops the wheels where they are (their angles, zero speeds),
+        with the ICM of their angles at rho = 0, if it is within every limit from ``state``
+        -- at rest, or next to it -- and the wheels agree on an ICM (not in soft mode);
+        else None. Only where a long solve can follow (IPOPT in the solve thread)."""
+        if self._soft or self._long is None:
+            return None
+        steer = np.asarray(state.steer, float).copy()
+        speed = np.zeros_like(steer)
+        if self._check(steer, speed, state, acc):
+            return None
+        u, _ = wheel_direction(self.platform, steer)
+        icm = np.array([0.0, math.atan2(u[1], u[0]), math.atan2(u[2], math.hypot(u[0], u[1]))])
+        return steer, speed, icm
+
+    def _solve_ahead(self, state: WheelState, further: np.ndarray, previewed: bool) -> bool:
+        """Start a long solve (in the solve thread) from the state the last plan's next
+        _LONG_PERIODS nodes put the wheels in, for the commands predicted from then on
+        (``further``: the prediction from now, before the deadband), warm-started from the
+        last warm start shifted that far, and return True. False (nothing started) without
+        a long OCP or such a plan, or when the wheels are not where the last setpoint sent
+        them."""
+        plan, d, n = self._plan, _LONG_PERIODS, self.config.horizon
+        if self._long is None or plan is None or plan.next + d > len(plan.steer):
+            return False
+        if not self._where_sent(state):
+            return False
+        rows = [self._node(plan, k) for k in range(plan.next, plan.next + d)]
+        if any(r is None for r in rows):
+            return False
+        steer = np.array([r[0] for r in rows if r is not None])
+        speed = np.array([r[1] for r in rows if r is not None])
+        origin = state_after(self.platform, state, steer, speed)
+        dt = self.platform.dt
+        rates = np.diff(np.vstack([state.steer, steer]), axis=0) / dt
+        before = np.vstack([state.steer_rate, rates])
+        acc = (before[-1] - before[-2]) / dt
+        cmds = self._deadband(further[d : d + n], previewed=previewed, update=False)
+        guess = None if self._guess is None else self.ocp.shift(self._guess, d)
+        long = self._long
+
+        def solve() -> OCPResult:
+            return long.solve(origin, cmds, guess, soft=False, steer_accel=acc)
+
+        if self._thread is None:
+            self._thread = _SolveThread()
+            weakref.finalize(self, self._thread.close)
+        self._late = (self._thread.submit(solve), 0, origin, d)
+        return True
+
+    @staticmethod
+    def _leaves_rest(res: OCPResult, state: WheelState) -> bool:
+        """The solve's first node moves the wheels (speed or angle, by more than
+        _LEAVE_TOL)."""
+        moved = np.max(np.abs(np.asarray(res.steer[0]) - state.steer), initial=0.0)
+        return bool(max(moved, np.max(np.abs(res.speed[0]), initial=0.0)) > _LEAVE_TOL)
+
+    def _where_sent(self, state: WheelState) -> bool:
+        """The wheels are where the last setpoint sent them (to _ON_PLAN_TOL)."""
+        sent = self._sent
+        return sent is not None and bool(
+            np.allclose(state.steer, sent[0], rtol=0.0, atol=_ON_PLAN_TOL)
+            and np.allclose(state.speed, sent[1], rtol=0.0, atol=_ON_PLAN_TOL)
+        )
+
     def _plan_node(
         self, state: WheelState, acc: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The last plan's next node, clipped exactly, if the wheels are where the last
         setpoint sent them and the node is within every limit from there; else None."""
-        plan, sent = self._plan, self._sent
-        if plan is None or sent is None or plan.next >= len(plan.steer):
-            return None
-        if not (
-            np.allclose(state.steer, sent[0], rtol=0.0, atol=_ON_PLAN_TOL)
-            and np.allclose(state.speed, sent[1], rtol=0.0, atol=_ON_PLAN_TOL)
-        ):
+        plan = self._plan
+        if plan is None or plan.next >= len(plan.steer) or not self._where_sent(state):
             return None
         k = plan.next
         node = self._node(plan, k)
@@ -574,19 +759,23 @@ class MPCController:
             rows = np.repeat(c[None], n, axis=0)
         return rows
 
-    def _deadband(self, ahead: np.ndarray, *, previewed: bool) -> np.ndarray:
-        """The commands the OCP tracks: ``ahead`` with the deadband's hysteresis applied."""
+    def _deadband(self, ahead: np.ndarray, *, previewed: bool, update: bool = True) -> np.ndarray:
+        """The commands the OCP tracks: ``ahead`` with the deadband's hysteresis applied
+        (``update``: its state moved by ``ahead``'s first row, the current command)."""
         rows = ahead.copy()
         scale = np.array([1.0, 1.0, self.platform.d_max])
         mag = np.linalg.norm(rows * scale, axis=1)
         cfg = self.config
         # Hysteresis on the current command; previewed rows use the entry threshold.
-        if self._hold and mag[0] > cfg.deadband_exit:
-            self._hold = False
-        elif not self._hold and mag[0] < cfg.deadband:
-            self._hold = True
-        small = mag < (cfg.deadband_exit if self._hold else cfg.deadband)
-        if self._hold:
+        hold = self._hold
+        if hold and mag[0] > cfg.deadband_exit:
+            hold = False
+        elif not hold and mag[0] < cfg.deadband:
+            hold = True
+        if update:
+            self._hold = hold
+        small = mag < (cfg.deadband_exit if hold else cfg.deadband)
+        if hold:
             small[0] = True
             if not previewed:  # noise is not extrapolated out of the deadband
                 small[:] = True

@@ -6,13 +6,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
 
 from icmplan.kinematics import axis_velocities, icm_to_twist, nearest_branch, wheel_direction
-from icmplan.ocp.build import build_nlp, make_solver
+from icmplan.ocp.build import Symbolic, build_nlp, make_solver
 from icmplan.ocp.layout import NLP, Guess, OCPResult, SolveStatus, StageDims, make_layout
 from icmplan.ocp.spec import RTI_TOL, OCPSpec
 from icmplan.platform import Platform
@@ -57,6 +58,7 @@ class OCP:
         t0 = time.perf_counter()
         self.solver: ca.Function | None = None
         self._nlp: NLP | None = None
+        self._sym: Symbolic | None = None
         if bounds is not None and isinstance(solver, ca.Function):
             b = {k: np.asarray(bounds[k], float) for k in ("lbx", "ubx", "lbg", "ubg")}
             self.n_x, self.n_g = len(b["lbx"]), len(b["lbg"])
@@ -73,7 +75,7 @@ class OCP:
                 int(np.asarray(bounds["n_p"]).ravel()[0]),
             )
         else:
-            sym = build_nlp(spec, dims)
+            self._sym = sym = build_nlp(spec, dims)
             self._nlp = sym.nlp
             self.layout = sym.nlp.layout
             self.n_x, self.n_g = self.layout.n_x, self.layout.n_g
@@ -116,6 +118,15 @@ class OCP:
         self._in["lbx"][:] = lay.lbx  # constant bounds: set once; ubx per solve (soft)
         self._in["lbg"][:] = lay.lbg
         self._in["ubg"][:] = lay.ubg
+
+    def with_options(self, options: Mapping[str, Any]) -> OCP:
+        """The same problem solved with ``options`` over this one's solver options (e.g.
+        another time limit): only the ``nlpsol`` is built (~0.12 s at N = 20 against 0.3 s
+        with the symbolic build). Guesses and results of the two are interchangeable."""
+        if self._sym is None:
+            raise RuntimeError("OCP made from a solver and bounds: no symbolic NLP")
+        spec = replace(self.spec, options={**self.spec.options, **options})
+        return OCP(spec, make_solver(spec, self._dims, self._sym), self.bounds())
 
     def nlp(self) -> NLP:
         """The symbolic NLP (x, p, f, g) and its layout, for a caller that extends it and
