@@ -144,6 +144,12 @@ _ITERATES = (SolveStatus.TIME_LIMIT, SolveStatus.STALLED)
 _JUMP = 2.0
 
 
+def _direction_icm(u: np.ndarray, rho: float) -> np.ndarray:
+    """The spherical ICM ``(rho, phi, theta)`` of the unit scaled-twist direction ``u``
+    (paper eqs. 7-9)."""
+    return np.array([rho, math.atan2(u[1], u[0]), math.atan2(u[2], math.hypot(u[0], u[1]))])
+
+
 def _at_rest(state: WheelState) -> bool:
     """The wheels stand still: no steering rate, no speed, no drive acceleration (to
     _ON_PLAN_TOL). A setpoint that holds them there leaves the next step's state this one."""
@@ -459,8 +465,7 @@ class MPCController:
         nu = float(np.linalg.norm(u))
         if not (math.isfinite(nu) and nu > 0.0):
             return None
-        u = u / nu
-        icm = np.array([1.0, math.atan2(u[1], u[0]), math.atan2(u[2], math.hypot(u[0], u[1]))])
+        icm = _direction_icm(u / nu, 1.0)
         steer, unit_speed = wheel_setpoints(self.platform, icm, plan.steer[k])
         speed = plan.rho[k] * np.asarray(unit_speed)
         gap = max(np.max(np.abs(steer - plan.steer[k])), np.max(np.abs(speed - plan.speed[k])))
@@ -640,8 +645,7 @@ class MPCController:
         if self._check(steer, speed, state, acc):
             return None
         u, _ = wheel_direction(self.platform, steer)
-        icm = np.array([0.0, math.atan2(u[1], u[0]), math.atan2(u[2], math.hypot(u[0], u[1]))])
-        return steer, speed, icm
+        return steer, speed, _direction_icm(u, 0.0)
 
     def _solve_ahead(self, state: WheelState, further: np.ndarray, previewed: bool) -> bool:
         """Start a long solve (in the solve thread) from the state the last plan's next
