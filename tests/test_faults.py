@@ -883,8 +883,9 @@ def _braked_peak(rate: np.ndarray, accel: np.ndarray, jerk: float, amax: float, 
 @given(seed=st.integers(0, 2**32 - 1))
 def test_the_jerk_clip_keeps_room_to_brake(seed: int) -> None:
     """With the jerk windows, a clipped setpoint leaves the wheel a way to bring its steering
-    acceleration to zero at the jerk limit without passing the rate limit (and the drive the
-    same for its speed), from any state that had one: else no later setpoint is within every
+    acceleration to zero at the jerk limit without passing the rate limit (checked here for
+    the steering; the drive's speed goes through the same window code), from any state that
+    had one: else no later setpoint is within every
     limit, and the MPC's jerk-limited OCP has no feasible point (notes/mpc.md, tenth
     session). Candidates ask for the full acceleration toward the bound."""
     rng = np.random.default_rng(seed)

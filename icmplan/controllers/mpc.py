@@ -252,8 +252,9 @@ class MPCController:
         except TypeError as exc:
             raise InputError(f"controller 'mpc': bad pid settings: {exc}") from None
         self._thread: _SolveThread | None = None
-        # The solve from rest after a hold: IPOPT's time limit at _LONG_PERIODS budgets, in
-        # the solve thread only (a step never waits for it beyond its budget).
+        # The long solve (after a hold at rest, or ahead on the plan, _solve_ahead): IPOPT's
+        # time limit at _LONG_PERIODS budgets, in the solve thread only (a step never waits
+        # for it beyond its budget).
         self._long: OCP | None = None
         if self.config.solver == "ipopt" and self.config.deadline and not cpu_clock:
             long_s = _IPOPT_TIME_SHARE * _LONG_PERIODS * self.budget_ms * 1e-3
@@ -542,15 +543,17 @@ class MPCController:
         exact: _Plan | None = None,
     ) -> Setpoint:
         """A step without a new solution (``reason``): the ``exact`` plan's first node when
-        the predicted commands can be followed exactly (:meth:`_exact`), else the previous
-        plan's next node when the wheels executed that plan so far and the node is within the
-        limits from the measured state (coordinated, like every node of the plan), else the
-        PID's output clipped to the limits. All are ``Mode.FALLBACK``; between the last two,
-        a solve stopped at its time limit whose first node is nearly coordinated sends that
-        (:meth:`_near_iterate`).
+        the predicted commands can be followed exactly (:meth:`_exact`), else the wheels held
+        where they are when they are at (or next to) rest (:meth:`_stop_here`; the next solve
+        is then the long one), else the previous plan's next node when the wheels executed
+        that plan so far and the node is within the limits from the measured state
+        (coordinated, like every node of the plan), else the PID's output clipped to the
+        limits. All are ``Mode.FALLBACK``; between the last two, a solve stopped at its time
+        limit whose first node is nearly coordinated sends that (:meth:`_near_iterate`).
 
         The next solve starts from this step's late (or stopped at the budget) solution or
-        rejected real-time iteration shifted, which converges over the following steps (the
+        rejected real-time iteration -- as it is when the setpoint keeps the wheels at rest
+        where it started, else shifted -- which converges over the following steps (the
         last plan shifted, a feasible start when its node was sent, is one for the old
         command: after a command step the solves started from it all ran late).
         The multipliers are kept: without them (the active-set guess) IPOPT needs ~10 more
