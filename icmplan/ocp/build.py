@@ -88,8 +88,11 @@ def build_nlp(spec: OCPSpec, dims: StageDims) -> Symbolic:
     ng_stage: list[int] = []
 
     big = 1e3
-    dir_lb = [-1.5] * 3 if dims.nd == 3 else [-big, -big]
-    dir_ub = [1.5] * 3 if dims.nd == 3 else [big, big]
+    # The direction's components are bounded by |u| = 1 (unit) alone: bounds of ±1.5 had a
+    # barrier whose minimum on the sphere is the diagonal, and at rho = 0 (where nothing else
+    # fixes u) the solves pulled the ICM, and the wheels with it, toward it (notes/mpc.md).
+    dir_lb = [-big] * dims.nd
+    dir_ub = [big] * dims.nd
     rho_max = 2.0 * math.sqrt(
         (lim.max_translation or lim.drive_speed * 2) ** 2 + ((lim.max_rotation or 1e3) * dmax) ** 2
     )
