@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from icmplan.controllers import make_controller
 from icmplan.controllers.base import Mode, WheelState
 from icmplan.controllers.mpc import MPC_WEIGHTS, MPCController, MPCSettings
 from icmplan.errors import InputError
-from icmplan.ocp import OCP, SolveStatus
+from icmplan.ocp import OCP
 from icmplan.runfile import summarize
 from icmplan.sim import simulate
 
@@ -159,6 +160,28 @@ def test_step90_reaches_the_command_near_the_steering_bound(cob: Platform) -> No
     late = np.flatnonzero(err[n0:] > 0.01 * 0.5)
     reach = (late.max() + 1) * cob.dt if len(late) else 0.0
     assert reach <= 1.2 * bound
+
+
+def test_stopped_with_nothing_commanded_the_wheels_stand_still(cob: Platform) -> None:
+    """After a stop the wheels stop steering and then stay where they are: at rho = 0 the cost does
+    not fix the ICM direction, and the bounds of the direction's components once pulled it
+    (their barrier) toward the diagonal, the wheels following at up to 0.6 rad/s for over a
+    second; the restart then came from moving wheels (notes/mpc.md, twelfth session)."""
+    dt = cob.dt
+    t = np.arange(0.0, 3.5, dt)
+    ramp = np.clip(np.minimum(t / 0.5, (2.0 - t) / 0.5), 0.0, 1.0)
+    cmds = ramp[:, None] * np.array([0.35, 0.2, 0.1])
+    ctrl = MPCController(cob, MPCSettings(budget_ms=1e9))
+    run = simulate(cob, cmds, ctrl)
+    assert summarize(run)["violations"] == 0
+    # The steering still settles for ~0.5 s after the stop (up to 0.34 rad/s, ~0.1 rad);
+    # before the fix it turned at 0.2-0.6 rad/s to the end of the run.
+    still = t >= 2.75
+    rate = np.diff(run.steer, axis=0) / dt
+    assert np.max(np.abs(rate[still[1:]])) < 1e-6
+    assert np.max(np.abs(run.wheel_speed[still])) < 1e-9
+    after = run.steer[t >= 2.0]
+    assert np.max(np.abs(after - after[0])) < 0.2  # rad
 
 
 def test_rti_option_sends_coordinated_setpoints_within_the_limits(cob: Platform) -> None:
@@ -310,20 +333,21 @@ def test_a_step_without_a_solution_follows_a_followable_command_exactly(cob: Pla
         state = _executed(cob, state, sp)
 
 
-def test_from_rest_a_solve_that_did_not_converge_holds_and_a_long_solve_follows(
+def test_at_rest_the_long_solve_runs_and_the_wheels_hold_until_it_has_converged(
     cob: Platform, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A start from rest whose solve stops at its time limit does not leave rest on the
-    unconverged iterate: the wheels are held where they are (fallback "hold"), and the next
-    solve is the long one, warm-started from that iterate as it is (not shifted: the wheels
-    did not execute its first node)."""
-    # The regular solves stop at once; the long one has its own limit.
-    ctrl = MPCController(cob, MPCSettings(horizon=8, options={"max_wall_time": 1e-9}))
+    """At rest every solve is the long one. A start from rest whose solve has not converged
+    by the step's deadline does not leave rest: the wheels are held where they are (fallback
+    "hold") while it runs on, and its result, as it is (not shifted: the wheels did not
+    move), warm-starts the solve that then leaves rest."""
+    ctrl = MPCController(cob, MPCSettings(horizon=8))
     assert ctrl._long is not None
     calls: list[tuple[OCP, Any, Any]] = []
     solve = OCP.solve
 
     def recording(self: OCP, state: WheelState, cmds: Any, guess: Any = None, **kw: Any) -> Any:
+        if not calls:  # the first solve outlasts its step
+            time.sleep(3 * ctrl.budget_ms * 1e-3)
         res = solve(self, state, cmds, guess, **kw)
         calls.append((self, guess, res))
         return res
@@ -336,20 +360,20 @@ def test_from_rest_a_solve_that_did_not_converge_holds_and_a_long_solve_follows(
     assert sp.mode == Mode.FALLBACK and sp.info["fallback"] == "hold"
     np.testing.assert_array_equal(sp.steer, state.steer)
     np.testing.assert_array_equal(sp.speed, 0.0)
-    first = calls[-1][2]
-    assert first.code is SolveStatus.TIME_LIMIT
     state = _executed(cob, state, sp)
-    for k in range(1, 10):  # the long solve may outlast a step; the steps hold meanwhile
+    for k in range(1, 10):  # the steps hold while the first solve runs on
         sp = ctrl.step(k * cob.dt, command, state)
         assert within_limits(cob, sp.steer, sp.speed, state)
         state = _executed(cob, state, sp)
         if sp.mode == Mode.OPTIMISER:
             break
         assert sp.info["fallback"] == "hold"
+        np.testing.assert_array_equal(sp.speed, 0.0)
     assert sp.mode == Mode.OPTIMISER and np.max(np.abs(sp.speed)) > 0.0
-    ocp, guess, _ = calls[1]
-    assert ocp is ctrl._long
-    np.testing.assert_array_equal(guess.x, first.guess.x)  # the iterate as it was
+    assert all(ocp is ctrl._long for ocp, _, _ in calls)  # every solve started at rest
+    first = calls[0][2]
+    assert first.success
+    np.testing.assert_array_equal(calls[1][1].x, first.guess.x)  # its result as it was
 
 
 def test_on_a_plan_a_long_solve_starts_where_the_plan_puts_the_wheels(

@@ -252,7 +252,7 @@ class MPCController:
         except TypeError as exc:
             raise InputError(f"controller 'mpc': bad pid settings: {exc}") from None
         self._thread: _SolveThread | None = None
-        # The long solve (after a hold at rest, or ahead on the plan, _solve_ahead): IPOPT's
+        # The long solve (every solve at rest, or ahead on the plan, _solve_ahead): IPOPT's
         # time limit at _LONG_PERIODS budgets, in the solve thread only (a step never waits
         # for it beyond its budget).
         self._long: OCP | None = None
@@ -291,7 +291,6 @@ class MPCController:
         self._cmd_rate = np.zeros(3)
         self._plan: _Plan | None = None
         self._sent: tuple[np.ndarray, np.ndarray] | None = None
-        self._long_next = False  # held at rest: the next solve is a long one
         self._on_plan = 0  # consecutive steps that sent the last plan's nodes
 
     # ------------------------------------------------------------------ interface
@@ -367,11 +366,11 @@ class MPCController:
             soft = self._soft
             # A real-time iteration from a cold or rejected start needs a few SQP steps.
             recover = soft or self._plan is None or self._plan.next > 1
-            # Held at rest after a solve that did not converge: the long OCP (the step waits
-            # for it until its deadline, then it runs on while the steps hold) instead of
-            # restarts that each get two IPOPT iterations, too few to converge from rest.
+            # At rest: the long OCP (the step waits for it until its deadline; if it has not
+            # converged by then it runs on while the steps hold) instead of restarts that
+            # each get two IPOPT iterations, too few to converge from rest.
             ocp = self.ocp
-            if self._long is not None and self._long_next and _at_rest(state):
+            if self._long is not None and not soft and _at_rest(state):
                 ocp = self._long
 
             def solve() -> OCPResult:
@@ -424,7 +423,6 @@ class MPCController:
         if reason:
             return self._fallback_step(t, cmds[0], state, acc, res, reason, t0, exact[0])
         assert res is not None
-        self._long_next = False
         self._on_plan = 0
         icm = res.icm[0].copy()
         if (along := exact[0]) is not None:
@@ -520,9 +518,8 @@ class MPCController:
             res = fut.result()
         except Exception:  # a failed late solve only loses its warm start
             return
-        if due:
-            # The next solve is a regular one from this warm start.
-            self._long_next, self._on_plan = False, 0
+        if due:  # the long solve ahead on the plan has ended: count plan steps afresh
+            self._on_plan = 0
         if res.success or res.code in _ITERATES:
             there = _same_state(origin, state, self.platform.dt)  # where it started
             self._guess = res.guess if there else self.ocp.shift(res.guess, age + 1 - due)
@@ -545,7 +542,7 @@ class MPCController:
         """A step without a new solution (``reason``): the ``exact`` plan's first node when
         the predicted commands can be followed exactly (:meth:`_exact`), else the wheels held
         where they are when they are at (or next to) rest (:meth:`_stop_here`; the next solve
-        is then the long one), else the previous plan's next node when the wheels executed
+        at rest is the long one), else the previous plan's next node when the wheels executed
         that plan so far and the node is within the limits from the measured state
         (coordinated, like every node of the plan), else the PID's output clipped to the
         limits. All are ``Mode.FALLBACK``; between the last two, a solve stopped at its time
@@ -571,10 +568,9 @@ class MPCController:
             self.pid.sync(node[2])
             info["fallback"] = "exact"
         elif (node := self._stop_here(state, acc)) is not None:
-            # The wheels stop where they are; the next solve starts there (a long one).
+            # The wheels stop where they are; the next solve starts there (at rest: long).
             self.pid.sync(node[2])
             self._plan = None
-            self._long_next = True
             info["fallback"] = "hold"
         elif (node := self._plan_node(state, acc)) is not None:
             self._on_plan = plan_run + 1
