@@ -376,6 +376,38 @@ def test_at_rest_the_long_solve_runs_and_the_wheels_hold_until_it_has_converged(
     np.testing.assert_array_equal(calls[1][1].x, first.guess.x)  # its result as it was
 
 
+def test_with_the_cpu_clock_the_long_solve_runs_at_rest_in_the_callers_thread(
+    cob: Platform, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``budget_clock="cpu"`` (the sweeps'): no solve thread; at rest the long solve runs in
+    the step (overrunning its budget it holds the wheels, and the next step starts from its
+    result), so a start from rest leaves rest on a converged plan, not on clipped iterates."""
+    ctrl = MPCController(cob, MPCSettings(horizon=8, budget_clock="cpu"))
+    assert ctrl._long is not None
+    used: list[tuple[OCP, bool]] = []
+    solve = OCP.solve
+
+    def recording(self: OCP, state: WheelState, cmds: Any, guess: Any = None, **kw: Any) -> Any:
+        res = solve(self, state, cmds, guess, **kw)
+        used.append((self, bool(np.all(state.speed == 0.0) and np.all(state.steer_rate == 0.0))))
+        return res
+
+    monkeypatch.setattr(OCP, "solve", recording)
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    command = np.array([0.1, 0.2, 0.3])
+    for k in range(20):
+        sp = ctrl.step(k * cob.dt, command, state)
+        assert within_limits(cob, sp.steer, sp.speed, state)
+        if sp.mode == Mode.FALLBACK:
+            assert sp.info["fallback"] in ("hold", "exact", "plan")
+        state = _executed(cob, state, sp)
+    assert np.max(np.abs(state.speed)) > 0.0
+    assert ctrl._thread is None and ctrl._late is None
+    assert all(ocp is ctrl._long for ocp, rest in used if rest)
+    assert any(ocp is ctrl.ocp for ocp, rest in used if not rest)
+
+
 def test_on_a_plan_a_long_solve_starts_where_the_plan_puts_the_wheels(
     cob: Platform, monkeypatch: pytest.MonkeyPatch
 ) -> None:

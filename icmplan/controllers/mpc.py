@@ -40,15 +40,17 @@ that step is marked ``Mode.FALLBACK`` and sends
 
 The next step tries the optimiser again from the current state, warm-started from the late (or,
 for the real-time iteration, the rejected) solution with its multipliers -- as it is, not
-shifted, when the wheels were held at rest where it started. After a hold, and after
-``_PLAN_STEPS_BEFORE_LONG`` plan nodes in a row, the next solve is a **long** one (IPOPT's
-time limit at ``_LONG_PERIODS`` budgets, in the solve thread, while the steps keep holding or
-following the plan): at rest from the current state; on a plan from the state its next
-``_LONG_PERIODS`` nodes put the wheels in, for the commands predicted from then. Its result
+shifted, when the wheels were held at rest where it started. At rest every solve, and after
+``_PLAN_STEPS_BEFORE_LONG`` plan nodes in a row the next one, is a **long** one (IPOPT's
+time limit at ``_LONG_PERIODS`` budgets, in the solve thread; the step waits for it until its
+deadline, then the steps keep holding or following the plan): at rest from the current state;
+on a plan from the state its next ``_LONG_PERIODS`` nodes put the wheels in, for the commands
+predicted from then. Its result
 warm-starts the regular solve of the step the wheels get there, and a converged plan from
 there is the fallback plan from then on. (A solve from rest toward a new ICM needs 16-35
 IPOPT iterations; restarted each period it got two and never converged: notes/mpc.md,
-eleventh session.) Only with IPOPT in the solve thread (``deadline``, wall clock).
+eleventh session.) Only with IPOPT (``deadline``); with ``budget_clock="cpu"`` only at rest,
+in the caller's thread: that step overruns its budget and holds the wheels.
 
 After every optimiser step the PID's output is re-seeded with the ICM sent (``sync``), so a
 PID fallback continues without a bump.
@@ -253,12 +255,15 @@ class MPCController:
             raise InputError(f"controller 'mpc': bad pid settings: {exc}") from None
         self._thread: _SolveThread | None = None
         # The long solve (every solve at rest, or ahead on the plan, _solve_ahead): IPOPT's
-        # time limit at _LONG_PERIODS budgets, in the solve thread only (a step never waits
-        # for it beyond its budget).
+        # time limit at _LONG_PERIODS budgets. With the wall clock it runs in the solve thread
+        # (a step never waits for it beyond its budget); with the CPU clock only at rest, in
+        # the caller's thread: that step overruns its budget and holds the wheels, and the
+        # next starts from its result (a second thread would compete with parallel cells).
         self._long: OCP | None = None
-        if self.config.solver == "ipopt" and self.config.deadline and not cpu_clock:
+        if self.config.solver == "ipopt" and self.config.deadline:
             long_s = _IPOPT_TIME_SHARE * _LONG_PERIODS * self.budget_ms * 1e-3
-            self._long = self.ocp.with_options({"max_wall_time": long_s})
+            key = "max_cpu_time" if cpu_clock else "max_wall_time"
+            self._long = self.ocp.with_options({key: long_s})
         # A solve running after its step: its future, the steps since, the state it starts
         # from, and the step (from its launch) whose state that is (0: the launch's; more: a
         # long solve ahead on the plan, _solve_ahead).
@@ -636,7 +641,7 @@ class MPCController:
         """The setpoint that stops the wheels where they are (their angles, zero speeds),
         with the ICM of their angles at rho = 0, if it is within every limit from ``state``
         -- at rest, or next to it -- and the wheels agree on an ICM (not in soft mode);
-        else None. Only where a long solve can follow (IPOPT in the solve thread)."""
+        else None. Only where a long solve can follow (IPOPT)."""
         if self._soft or self._long is None:
             return None
         steer = np.asarray(state.steer, float).copy()
@@ -655,6 +660,8 @@ class MPCController:
         them."""
         plan, d, n = self._plan, _LONG_PERIODS, self.config.horizon
         if self._long is None or plan is None or plan.next + d > len(plan.steer):
+            return False
+        if self.config.budget_clock == "cpu":  # no solve thread
             return False
         if not self._where_sent(state):
             return False
