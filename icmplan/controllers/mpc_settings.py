@@ -98,6 +98,8 @@ class MPCSettings:
         What the budget is measured in: wall time (a robot's deadline) or the CPU time of the
         thread running the step (``time.thread_time``), which parallel runs on a loaded machine
         do not inflate (``icmplan sweep`` uses it). ``solve_ms`` stays wall time either way.
+        With ``"cpu"`` the step solves in the caller's thread; at rest that is the long solve
+        (six budgets), so a start from rest overruns its budget once and holds the wheels.
     deadline : bool
         With the wall clock: solve in a separate thread and stop waiting at the budget (less
         ``_FALLBACK_RESERVE_MS``), so that every step returns within it even when one solver
