@@ -45,12 +45,11 @@ shifted, when the wheels were held at rest where it started. At rest every solve
 time limit at ``_LONG_PERIODS`` budgets, in the solve thread; the step waits for it until its
 deadline, then the steps keep holding or following the plan): at rest from the current state;
 on a plan from the state its next ``_LONG_PERIODS`` nodes put the wheels in, for the commands
-predicted from then. Its result
-warm-starts the regular solve of the step the wheels get there, and a converged plan from
-there is the fallback plan from then on. (A solve from rest toward a new ICM needs 16-35
-IPOPT iterations; restarted each period it got two and never converged: notes/mpc.md,
-eleventh session.) Only with IPOPT (``deadline``); with ``budget_clock="cpu"`` only at rest,
-in the caller's thread: that step overruns its budget and holds the wheels.
+predicted from then. Its result warm-starts the regular solve of the step the wheels get there,
+and a converged plan from there is the fallback plan from then on. (A solve from rest toward a
+new ICM needs 16-35 IPOPT iterations; restarted each period it got two and never converged:
+notes/mpc.md, eleventh session.) Only with IPOPT (``deadline``); with ``budget_clock="cpu"``
+only at rest, in the caller's thread: that step overruns its budget and holds the wheels.
 
 After every optimiser step the PID's output is re-seeded with the ICM sent (``sync``), so a
 PID fallback continues without a bump.
