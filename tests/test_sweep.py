@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+import icmplan.sweep.cell as cell_module
 from icmplan.cli import main
 from icmplan.controllers.mpc import MPCSettings
 from icmplan.errors import InputError
@@ -87,7 +88,7 @@ def hanging_cell(cell: Cell, timeout_s: float | None) -> CellResult:
 
 
 # --------------------------------------------------------------------------- the file
-def test_grid_expands_every_combination(tmp_path: Path) -> None:
+def test_grid_expands_every_combination(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     sweep = load_sweep(sweep_file(tmp_path, BASIC))
     assert len(sweep.cells) == 2 * 2 * 3
     ids = [c.cell_id for c in sweep.cells]
@@ -105,6 +106,10 @@ def test_grid_expands_every_combination(tmp_path: Path) -> None:
     other = load_sweep(sweep_file(tmp_path / "c", BASIC.replace("tau = 0.05", "tau = 0.1")))
     changed = {c.cell_id for c in other.cells if c.param_hash != h[c.cell_id]}
     assert changed == {c.cell_id for c in sweep.cells if c.controller == "cart-fast"}
+    # ... and the code: a sweep resumed after an upgrade runs its cells again.
+    monkeypatch.setattr(cell_module, "code_version", lambda: "another version")
+    newer = load_sweep(sweep_file(tmp_path / "d", BASIC))
+    assert all(c.param_hash != h[c.cell_id] for c in newer.cells)
 
 
 def test_seeds_apply_to_noisy_scenarios_and_cases_add_cells(tmp_path: Path) -> None:

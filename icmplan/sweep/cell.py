@@ -9,6 +9,7 @@ not depend on which executor ran them, apart from the timing columns (:data:`TIM
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -16,6 +17,7 @@ import os
 import socket
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from icmplan.platform import Platform
@@ -29,6 +31,7 @@ __all__ = [
     "Cell",
     "CellResult",
     "CellTimeout",
+    "code_version",
     "param_hash",
     "run_cell",
 ]
@@ -144,6 +147,18 @@ class Cell:
         )
 
 
+@functools.cache
+def code_version() -> str:
+    """16 hex digits of SHA-256 over the icmplan package's Python sources: a cell stored by
+    other code (an upgrade, an edit) is not the result this code would give."""
+    root = Path(__file__).resolve().parent.parent  # the icmplan package folder
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def param_hash(
     scenario_digest: str,
     seed: int | None,
@@ -154,7 +169,8 @@ def param_hash(
 ) -> str:
     """16 hex digits of SHA-256 over the inputs that decide a cell's result: the scenario
     file's bytes (``scenario_digest``), the seed, the platform (geometry and limits, not its
-    label), the controller and its settings, and smoothing."""
+    label), the controller and its settings, smoothing, and the code (:func:`code_version`:
+    a sweep resumed after an upgrade runs its cells again instead of reusing old results)."""
     plat = platform.to_dict()
     plat.pop("name", None)
     doc = {
@@ -164,6 +180,7 @@ def param_hash(
         "controller": controller_name,
         "settings": settings,
         "smooth": bool(smooth),
+        "code": code_version(),
     }
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
