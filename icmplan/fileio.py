@@ -6,10 +6,14 @@ sees either the old file or the complete new one, never a part. The temporary fi
 with :func:`tempfile.mkstemp`, which creates it readable by its owner only (0600); it is given
 the permissions a plain ``open(path, "w")`` would give a new file (``0o666 & ~umask``) before
 the rename, so the result is as readable as any other file the user writes.
+
+:func:`source_digest` hashes icmplan's own sources, for stored results that are only valid for
+the code that made them (cached solvers, sweep cells).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from collections.abc import Callable, Sequence
@@ -172,3 +176,15 @@ def json_default(o: Any) -> Any:
     if isinstance(o, set | frozenset):
         return sorted(o)
     return repr(o)
+
+
+def source_digest(modules: Sequence[str] | None = None) -> str:
+    """16 hex digits of SHA-256 over icmplan's Python sources: the ``modules`` given (paths
+    relative to the package folder) or every one, each with its path."""
+    root = Path(__file__).resolve().parent  # the icmplan package folder
+    paths = sorted(root.rglob("*.py")) if modules is None else [root / m for m in modules]
+    h = hashlib.sha256()
+    for path in paths:
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]

@@ -62,7 +62,7 @@ def test_solver_failure_falls_back_and_the_next_step_retries(
         calls.append(1)
         return solve(self, *args, **kwargs)
 
-    # Every OCP's: after a hold at rest the next solve is the long one (_long_ocp).
+    # Every OCP's: at rest the solves are the long one's (ctrl._long).
     monkeypatch.setattr(OCP, "solve", counting)
     for k in range(3):
         sp = ctrl.step(k * cob.dt, np.array([0.5, 0.0, 0.3]), state)

@@ -314,14 +314,16 @@ def test_soft_solve_restores_coordination_from_wheels_that_agree_on_no_icm(
     tol = 1.0 + 1e-7
     assert np.max(np.abs(res.steer_rate)) <= lim.steer_rate * tol
     assert np.max(np.abs(res.steer_accel)) <= lim.steer_accel * tol
-    # From a coordinated state the soft problem has the hard one's optimum (exact penalty).
+    # From a coordinated state the soft problem has the hard one's optimum (exact penalty),
+    # to the solves' accuracy: at IPOPT's default tol 1e-8 they are 2e-6 rad apart, at 1e-10
+    # 6e-8.
+    tight = OCP(OCPSpec(cob, horizon=n, options={"tol": 1e-10}))
     state = moving_state(cob, np.array([0.3, 0.0, 0.0]))
-    a = ocp.solve(state, cmds)
-    b = ocp.solve(state, cmds, soft=True)
+    a = tight.solve(state, cmds)
+    b = tight.solve(state, cmds, soft=True)
     assert a.success and b.success
-    # (to the solves' accuracy: 2e-6 rad apart at their tolerance of 1e-8)
-    np.testing.assert_allclose(b.steer, a.steer, atol=1e-5)
-    assert b.guess.x[ocp.layout.slack].max() < 1e-8
+    np.testing.assert_allclose(b.steer, a.steer, atol=1e-6)
+    assert b.guess.x[tight.layout.slack].max() < 1e-8
 
 
 def test_rti_steps_converge_to_the_optimum_and_check_the_first_node(cob: Platform) -> None:

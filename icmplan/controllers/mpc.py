@@ -655,14 +655,12 @@ class MPCController:
         _LONG_PERIODS nodes put the wheels in, for the commands predicted from then on
         (``further``: the prediction from now, before the deadband), warm-started from the
         last warm start shifted that far, and return True. False (nothing started) without
-        a long OCP or such a plan, or when the wheels are not where the last setpoint sent
-        them."""
+        a long OCP or a solve thread (the CPU clock) or such a plan, or when the wheels are
+        not where the last setpoint sent them."""
         plan, d, n = self._plan, _LONG_PERIODS, self.config.horizon
-        if self._long is None or plan is None or plan.next + d > len(plan.steer):
+        if self._long is None or self.config.budget_clock == "cpu" or plan is None:
             return False
-        if self.config.budget_clock == "cpu":  # no solve thread
-            return False
-        if not self._where_sent(state):
+        if plan.next + d > len(plan.steer) or not self._where_sent(state):
             return False
         rows = [self._node(plan, k) for k in range(plan.next, plan.next + d)]
         if any(r is None for r in rows):

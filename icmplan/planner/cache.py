@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 
 import icmplan
+from icmplan.fileio import source_digest
 
 __all__ = ["SolverCache", "as_cache", "default_cache_dir"]
 
@@ -99,11 +100,7 @@ class SolverCache:
 def _code_hash() -> str:
     """Hash of the modules a built solver depends on: an edited formulation under the same
     version number is a new entry too."""
-    root = Path(__file__).resolve().parent.parent  # the icmplan package folder
-    h = hashlib.sha256()
-    for rel in _BUILT_FROM:
-        h.update((root / rel).read_bytes())
-    return h.hexdigest()[:16]
+    return source_digest(_BUILT_FROM)
 
 
 #: Modules whose code is compiled into a cached solver.

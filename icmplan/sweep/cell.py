@@ -17,9 +17,9 @@ import os
 import socket
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
+from icmplan.fileio import source_digest
 from icmplan.platform import Platform
 from icmplan.runfile import Run
 from icmplan.scenario import Scenario
@@ -149,14 +149,9 @@ class Cell:
 
 @functools.cache
 def code_version() -> str:
-    """16 hex digits of SHA-256 over the icmplan package's Python sources: a cell stored by
-    other code (an upgrade, an edit) is not the result this code would give."""
-    root = Path(__file__).resolve().parent.parent  # the icmplan package folder
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+    """:func:`~icmplan.fileio.source_digest` of the whole package: a cell stored by other
+    code (an upgrade, an edit) is not the result this code would give."""
+    return source_digest()
 
 
 def param_hash(
