@@ -6,7 +6,11 @@ Sections (``--sections``, comma-separated; default all):
   acceleration and jerk limits, slip RMS, fallback, the share of steps where Ruckig moved the
   MPC's setpoint by more than 1e-9, max step time; and the tracking ratio smoothing on / off.
 * ``greedy``: without smoothing, the MPC without its jerk rows (``jerk=False``; the limits'
-  jerk lines do not bind either side) against ``greedy``, without and with preview.
+  jerk lines do not bind either side) against ``greedy``, without and with preview; next to
+  them :func:`icmplan.bounds.tracking_lower_bound`, the least tracking error any controller
+  whose wheels never slip can reach from rest within the steering limits, future known or
+  not. Where it exceeds greedy's error, "no worse than greedy" is out of reach for every
+  coordinated controller (greedy gets there by letting its wheels slip).
 * ``step90``: problems/step90.toml without preview: settling time against the time-optimal
   rest-to-rest steering move of pi/2 (with jerk: Ruckig's time-optimal 1-DoF profile).
 
@@ -31,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from icmplan import Platform
+from icmplan.bounds import tracking_lower_bound
 from icmplan.controllers import make_controller
 from icmplan.controllers.mpc import MPCSettings
 from icmplan.runfile import Run, summarize
@@ -184,11 +189,20 @@ def main(argv: list[str] | None = None) -> int:
                 out[f"{pname}/nosmooth/{sc.name}"] = {k: v for k, v in b.items() if k[0] != "_"}
         if "greedy" in secs:
             print(f"\n## {pname}: no smoothing, MPC without jerk rows vs greedy")
-            print("scenario              greedy(viol)   mpc(viol)  ratio  | preview(viol) ratio")
+            print(
+                "scenario              greedy(viol) bound  ratio  mpc(viol)  ratio  "
+                "| preview(viol) ratio"
+            )
             wins = [0, 0]
             worst = [0.0, 0.0]
+            out_of_reach = []
             for sc in scens:
                 g = run_one(p, sc, "greedy", {}, smooth=False, preview=False)
+                _, cmd = sc.sample(p.dt)
+                bound, _ = tracking_lower_bound(p, cmd, sc.initial_steer)
+                rb = (bound + RATIO_FLOOR) / (g["tracking"] + RATIO_FLOOR)
+                if rb > 1.0:
+                    out_of_reach.append(f"{sc.name} {rb:.2f}x")
                 m = run_one(p, sc, "mpc", {**extra, "jerk": False}, smooth=False, preview=False)
                 mp = run_one(
                     p,
@@ -206,12 +220,13 @@ def main(argv: list[str] | None = None) -> int:
                 worst = [max(worst[0], r0), max(worst[1], r1)]
                 print(
                     f"{sc.name:20s} {g['tracking']:.4f}({g['violations']:3d}) "
-                    f"{m['tracking']:.4f}({m['violations']:3d}) "
+                    f"{bound:.4f} {rb:5.2f}  {m['tracking']:.4f}({m['violations']:3d}) "
                     f"{r0:5.2f}  | {mp['tracking']:.4f}({mp['violations']:3d}) {r1:5.2f}"
                     f"  fb {100 * m['fallback']:.1f}/{100 * mp['fallback']:.1f} %"
                 )
                 out[f"{pname}/greedy/{sc.name}"] = {
                     "greedy": g["tracking"],
+                    "bound": bound,
                     "mpc": m["tracking"],
                     "mpc_preview": mp["tracking"],
                 }
@@ -219,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"no worse than greedy: {wins[0]}/{n} without preview (worst {worst[0]:.2f}x), "
                 f"{wins[1]}/{n} with preview (worst {worst[1]:.2f}x)"
+            )
+            print(
+                "out of reach of any coordinated controller (bound > greedy): "
+                + (", ".join(out_of_reach) if out_of_reach else "none")
             )
         if "step90" in secs:
             sc = load_scenario(ROOT / "problems" / "step90.toml")

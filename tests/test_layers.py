@@ -52,6 +52,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "fileio",
             "limits",
             "exact",
+            "bounds",
             "bag",
             "bag_messages",
             "urdf",
