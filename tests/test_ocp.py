@@ -12,7 +12,15 @@ import pytest
 
 from icmplan import Platform, estimate_twist, wheel_setpoints
 from icmplan.kinematics import twist_to_icm
-from icmplan.ocp import OCP, Guess, OCPSpec, Parametrisation, Weights, ipopt_receding
+from icmplan.ocp import (
+    OCP,
+    SOLVE_LOCK,
+    Guess,
+    OCPSpec,
+    Parametrisation,
+    Weights,
+    ipopt_receding,
+)
 from icmplan.state import WheelState
 
 
@@ -419,3 +427,21 @@ def test_with_options_solves_the_same_problem_with_other_solver_options(cob: Pla
     assert ocp.solve(state, cmds, c.guess).success
     with pytest.raises(RuntimeError, match="no symbolic NLP"):
         OCP(ocp.spec, ocp.solver, ocp.bounds()).with_options({})
+
+
+def test_every_solve_holds_the_process_wide_solve_lock(cob: Platform) -> None:
+    """MUMPS is not thread-safe: a solve runs only while it holds SOLVE_LOCK, so that a late
+    solve in one controller's solve thread never overlaps another controller's solve."""
+    ocp = OCP(OCPSpec(cob, horizon=5))
+    seen: list[bool] = []
+    trigger = ocp._trigger
+
+    def checked() -> None:
+        seen.append(SOLVE_LOCK.locked())
+        trigger()
+
+    ocp._trigger = checked
+    cmds = np.tile([0.2, 0.0, 0.0], (5, 1))
+    assert ocp.solve(WheelState.at_rest(cob, np.zeros(4)), cmds).success
+    assert seen == [True]
+    assert not SOLVE_LOCK.locked()

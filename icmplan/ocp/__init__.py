@@ -66,6 +66,7 @@ the solver option defaults), :mod:`~icmplan.ocp.layout` (where everything sits i
 ``icmplan.ocp``.
 """
 
+from icmplan.ocp.build import SOLVE_LOCK
 from icmplan.ocp.layout import NLP, Guess, OCPLayout, OCPResult, SolveStatus
 from icmplan.ocp.problem import OCP, ShiftTail
 from icmplan.ocp.spec import FATROP_DEFAULTS as FATROP_DEFAULTS
@@ -86,6 +87,7 @@ from icmplan.ocp.spec import (
 __all__ = [
     "NLP",
     "OCP",
+    "SOLVE_LOCK",
     "Guess",
     "OCPLayout",
     "OCPResult",

@@ -8,6 +8,7 @@ import math
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -26,7 +27,15 @@ from icmplan.ocp.spec import (
     OCPSpec,
 )
 
-__all__ = ["Symbolic", "build_nlp", "make_solver", "solver_options"]
+__all__ = ["SOLVE_LOCK", "Symbolic", "build_nlp", "make_solver", "solver_options"]
+
+#: Held around every call of a built solver in this process (the MPC's, the planner's): one
+#: solve at a time. IPOPT's linear solver MUMPS is not thread-safe (coin-or/Ipopt#733), and an
+#: MPC's solve thread may still run a late solve when the next controller starts solving, e.g.
+#: a check running controllers one after another (one such run died with "double free or
+#: corruption"; notes/mpc.md, thirteenth session). A controller's own solves never overlap
+#: (its solve thread runs one at a time), so it waits only for another one's late solve.
+SOLVE_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True, eq=False)

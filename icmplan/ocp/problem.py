@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from icmplan.kinematics import axis_velocities, icm_to_twist, nearest_branch, wheel_direction
-from icmplan.ocp.build import Symbolic, build_nlp, make_solver
+from icmplan.ocp.build import SOLVE_LOCK, Symbolic, build_nlp, make_solver
 from icmplan.ocp.layout import NLP, Guess, OCPResult, SolveStatus, StageDims, make_layout
 from icmplan.ocp.spec import RTI_TOL, OCPSpec
 from icmplan.platform import Platform
@@ -467,7 +467,8 @@ class OCP:
         steps = 0
         try:
             while True:
-                self._trigger()
+                with SOLVE_LOCK:
+                    self._trigger()
                 steps += 1
                 stats = self._buf.stats()
                 ok = bool(stats.get("success", False))

@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from icmplan.ocp import IPOPT_DEFAULTS, NLP, OCP, OCPLayout, OCPSpec, Weights
+from icmplan.ocp import IPOPT_DEFAULTS, NLP, OCP, SOLVE_LOCK, OCPLayout, OCPSpec, Weights
 from icmplan.planner.cache import SolverCache
 from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
@@ -403,16 +403,17 @@ class PoseNLP:
         if not self.free_start:
             par.append(self.s_given)
         t0 = time.perf_counter()
-        sol = self.solver(
-            x0=np.clip(z0, lb, ub),
-            p=np.concatenate([np.asarray(v, float).ravel() for v in par]),
-            lbx=lb,
-            ubx=ub,
-            lbg=self.lbg,
-            ubg=self.ubg,
-        )
+        with SOLVE_LOCK:
+            sol = self.solver(
+                x0=np.clip(z0, lb, ub),
+                p=np.concatenate([np.asarray(v, float).ravel() for v in par]),
+                lbx=lb,
+                ubx=ub,
+                lbg=self.lbg,
+                ubg=self.ubg,
+            )
+            st = self.solver.stats()
         elapsed = time.perf_counter() - t0
-        st = self.solver.stats()
         z = np.asarray(sol["x"]).ravel()
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(z)))
         return ok, str(st.get("return_status", "unknown")), z, int(st.get("iter_count", 0)), elapsed
