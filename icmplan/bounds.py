@@ -51,8 +51,9 @@ def tracking_lower_bound(
     commands : array_like, shape (n, 3)
         ``(vx, vy, omega)`` per control period, clamped to the command limits as the simulator
         clamps them.
-    initial_steer : array_like, shape (W,), optional
-        The wheels' angles at rest before the first step (default zero).
+    initial_steer : float or array_like, shape (W,), optional
+        The wheels' angles at rest before the first step: one for all wheels or one per wheel
+        (default zero), as the simulator takes them.
     grid : (int, int)
         Points in polar and azimuthal angle of the sphere of ICM directions (the bound changes
         by ~1e-3 of itself between 801 x 1600 and 1601 x 3200 on the bundled scenarios).
@@ -67,8 +68,8 @@ def tracking_lower_bound(
     Raises
     ------
     InputError
-        ``commands`` is not finite of shape (n, 3), ``initial_steer`` not one finite angle per
-        wheel, or the grid smaller than 3 x 4.
+        ``commands`` is not finite of shape (n, 3), ``initial_steer`` not one or one per wheel
+        finite angles, or the grid smaller than 3 x 4.
     """
     cmd = np.asarray(commands, dtype=float)
     if cmd.ndim != 2 or cmd.shape[1] != 3 or not np.all(np.isfinite(cmd)):
@@ -76,9 +77,15 @@ def tracking_lower_bound(
             f"tracking_lower_bound: commands must be finite, shape (n, 3), got {cmd.shape}"
         )
     w = platform.n_wheels
-    s0 = np.zeros(w) if initial_steer is None else np.asarray(initial_steer, dtype=float)
-    if s0.shape != (w,) or not np.all(np.isfinite(s0)):
-        raise InputError(f"tracking_lower_bound: initial_steer must be {w} finite angles")
+    bad = InputError(f"tracking_lower_bound: initial_steer must be one or {w} finite angles")
+    try:
+        s0 = np.broadcast_to(
+            np.asarray(0.0 if initial_steer is None else initial_steer, float), (w,)
+        )
+    except ValueError:
+        raise bad from None
+    if not np.all(np.isfinite(s0)):
+        raise bad
     n_th, n_ph = grid
     if n_th < 3 or n_ph < 4:
         raise InputError(f"tracking_lower_bound: grid must be at least 3 x 4, got {grid}")

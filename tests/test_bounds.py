@@ -36,6 +36,8 @@ def test_a_command_the_wheels_can_follow_from_rest_has_bound_zero() -> None:
     assert tracking_lower_bound(p, cmd, shuttle.initial_steer, grid=GRID)[0] == 0.0
     # turning exactly at the steering limits is followable too; 20 % faster is not
     assert tracking_lower_bound(p, turning_translation(p, 1.0), grid=GRID)[0] == 0.0
+    # one angle for every wheel, as the simulator takes it: turned a quarter turn away
+    assert tracking_lower_bound(p, turning_translation(p, 1.0), np.pi / 2, grid=GRID)[0] > 0.0
     rms, per_step = tracking_lower_bound(p, turning_translation(p, 1.2), grid=GRID)
     assert rms > 1e-3
     assert per_step[0] == 0.0 < per_step[5]
