@@ -125,8 +125,8 @@ def _turn_needed(platform: Platform, u: np.ndarray, s0: np.ndarray, h: float) ->
     """Per scaled-twist direction (rows of ``u``), the least turn from ``s0`` (mod pi) that the
     wheel farthest from its ICM angle needs, over all directions within ``h`` of the row."""
     need = np.zeros(len(u))
+    om = u[:, 2] / platform.d_max
     for (x, y), s in zip(np.asarray(platform.axes, dtype=float), s0, strict=True):
-        om = u[:, 2] / platform.d_max
         vx, vy = u[:, 0] - om * y, u[:, 1] + om * x
         # |M|: the axis velocity's sensitivity to u (M = [[1, 0, -y/d], [0, 1, x/d]])
         m_norm = np.sqrt(1.0 + (x * x + y * y) / platform.d_max**2)
