@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from typing import Any
@@ -455,3 +456,30 @@ def test_on_a_plan_a_long_solve_starts_where_the_plan_puts_the_wheels(
     regular, _, guess, _ = calls[before]
     assert regular is ctrl.ocp and len(calls) == before + 1
     np.testing.assert_array_equal(guess.x, long_res.guess.x)  # its plan, as it is
+
+
+def test_a_collected_controller_waits_for_its_late_solve(
+    cob: Platform, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A solve still running when its controller is collected ends before the collection
+    does: the solve thread is joined, so no solve runs on while its owner's objects (or, at
+    exit, the interpreter's) are freed."""
+    ctrl = MPCController(cob, MPCSettings(horizon=5))
+    late_s = 5 * ctrl.budget_ms * 1e-3  # outlasts its step
+    solve = OCP.solve
+
+    def slow(self: OCP, *args: Any, **kwargs: Any) -> Any:
+        time.sleep(late_s)
+        return solve(self, *args, **kwargs)
+
+    monkeypatch.setattr(OCP, "solve", slow)
+    state = WheelState.at_rest(cob)
+    ctrl.reset(state)
+    sp = ctrl.step(0.0, np.array([0.2, 0.0, 0.0]), state)
+    assert sp.mode == Mode.FALLBACK and ctrl._late is not None
+    assert ctrl._thread is not None
+    thread = ctrl._thread._thread
+    assert thread.is_alive()
+    del ctrl, sp
+    gc.collect()
+    assert not thread.is_alive()

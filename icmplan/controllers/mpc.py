@@ -193,15 +193,26 @@ class _Plan:
     next: int = 1
 
 
+#: How long closing a solve thread waits for its running solve, s (a solve ends at IPOPT's time
+#: limit, a few budgets; this only keeps a solver that ignores it from hanging the exit).
+_CLOSE_TIMEOUT_S = 10.0
+
+
 class _SolveThread:
     """A daemon thread that runs the MPC's solves, so that a step stops waiting at its
     deadline: a CasADi call cannot be interrupted, and IPOPT looks at its time limit once per
     iteration only (one iteration of a large platform takes longer than a period). CasADi
-    releases the GIL while it solves. One solve at a time: the OCP's buffers are its own."""
+    releases the GIL while it solves. One solve at a time: the OCP's buffers are its own.
+
+    :meth:`close` (called when its controller is collected, and at exit) waits for the solve
+    running then: a solve left running while its owner's objects are freed, or while the
+    interpreter exits, runs on freed memory (a test run once died at exit with
+    "malloc_consolidate(): invalid chunk size"; notes/mpc.md, thirteenth session)."""
 
     def __init__(self) -> None:
         self._jobs: queue.SimpleQueue[tuple[Any, Future[Any]] | None] = queue.SimpleQueue()
-        threading.Thread(target=self._run, name="icmplan-mpc-solve", daemon=True).start()
+        self._thread = threading.Thread(target=self._run, name="icmplan-mpc-solve", daemon=True)
+        self._thread.start()
 
     def _run(self) -> None:
         while (job := self._jobs.get()) is not None:
@@ -218,7 +229,11 @@ class _SolveThread:
         return fut
 
     def close(self) -> None:
+        """End the thread after its current solve, and wait for that (unless called from the
+        thread itself, when its owner is collected there); IPOPT's time limit bounds the wait."""
         self._jobs.put(None)
+        if threading.current_thread() is not self._thread:
+            self._thread.join(_CLOSE_TIMEOUT_S)
 
 
 class MPCController:
