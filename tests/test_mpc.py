@@ -337,7 +337,7 @@ def test_a_step_without_a_solution_follows_a_followable_command_exactly(cob: Pla
 def test_at_rest_the_long_solve_runs_and_the_wheels_hold_until_it_has_converged(
     cob: Platform, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """At rest every solve is the long one. A start from rest whose solve has not converged
+    """At rest every solve is a long one. A start from rest whose solve has not converged
     by the step's deadline does not leave rest: the wheels are held where they are (fallback
     "hold") while it runs on, and its result, as it is (not shifted: the wheels did not
     move), warm-starts the solve that then leaves rest."""
@@ -371,7 +371,10 @@ def test_at_rest_the_long_solve_runs_and_the_wheels_hold_until_it_has_converged(
         assert sp.info["fallback"] == "hold"
         np.testing.assert_array_equal(sp.speed, 0.0)
     assert sp.mode == Mode.OPTIMISER and np.max(np.abs(sp.speed)) > 0.0
-    assert all(ocp is ctrl._long for ocp, _, _ in calls)  # every solve started at rest
+    # Every solve started at rest: the first from the turn toward the command's ICM, with
+    # IPOPT's own initial multipliers (the cold long solver), the next ones warm.
+    assert calls[0][0] is ctrl._cold and calls[0][1].lam_x is None
+    assert all(ocp is ctrl._long for ocp, _, _ in calls[1:])
     first = calls[0][2]
     assert first.success
     np.testing.assert_array_equal(calls[1][1].x, first.guess.x)  # its result as it was
@@ -405,7 +408,7 @@ def test_with_the_cpu_clock_the_long_solve_runs_at_rest_in_the_callers_thread(
         state = _executed(cob, state, sp)
     assert np.max(np.abs(state.speed)) > 0.0
     assert ctrl._thread is None and ctrl._late is None
-    assert all(ocp is ctrl._long for ocp, rest in used if rest)
+    assert all(ocp in (ctrl._long, ctrl._cold) for ocp, rest in used if rest)
     assert any(ocp is ctrl.ocp for ocp, rest in used if not rest)
 
 

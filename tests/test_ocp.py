@@ -445,3 +445,40 @@ def test_every_solve_holds_the_process_wide_solve_lock(cob: Platform) -> None:
     assert ocp.solve(WheelState.at_rest(cob, np.zeros(4)), cmds).success
     assert seen == [True]
     assert not SOLVE_LOCK.locked()
+
+
+def test_a_turn_from_rest_is_coordinated_within_the_steering_limits_and_solves_faster(
+    cob: Platform,
+) -> None:
+    """``guess_turn`` for a rotation commanded at wheels set for a translation: every node's
+    wheels on its ICM, turning within the steering rate, acceleration and jerk limits (of the
+    sampled path: 2 %), the direction moving toward the command's, and IPOPT (the MPC's
+    options, its own initial multipliers) reaching the optimum it reaches from
+    ``guess_hold`` in fewer iterations; None when nothing is commanded."""
+    n = 20
+    spec = OCPSpec(cob, horizon=n, jerk=True, options=ipopt_receding())
+    ocp = OCP(spec).with_options({"warm_start_init_point": "no"})
+    state = WheelState.at_rest(cob, np.zeros(4))
+    cmds = np.tile([0.0, 0.0, 0.5], (n, 1))
+    assert ocp.guess_turn(state, np.zeros((n, 3))) is None
+    g = ocp.guess_turn(state, cmds)
+    assert g is not None
+    lay, lim, dt = ocp.layout, cob.limits, cob.dt
+    steer, speed = g.x[lay.steer], g.x[lay.speed]
+    for k in range(n):
+        _, slip = estimate_twist(cob, steer[k], speed[k])
+        assert np.max(slip) < 1e-9
+    rate = np.diff(np.vstack([np.zeros(4), steer]), axis=0) / dt
+    acc = np.diff(np.vstack([np.zeros(4), rate]), axis=0) / dt
+    jerk = np.diff(np.vstack([np.zeros(4), acc]), axis=0) / dt
+    assert np.max(np.abs(rate)) <= 1.02 * lim.steer_rate
+    assert np.max(np.abs(acc)) <= 1.02 * lim.steer_accel
+    assert np.max(np.abs(jerk)) <= 1.02 * lim.steer_jerk
+    assert np.max(np.abs(steer[-1])) > 0.1  # it turns
+    u = g.x[lay.direction]
+    assert u[-1, 2] > u[0, 2] > 0.0  # toward the rotation
+    hold = ocp.solve(state, cmds, ocp.guess_hold(state, cmds))
+    turn = ocp.solve(state, cmds, g)
+    assert hold.success and turn.success, (hold.status, turn.status)
+    assert turn.iterations < hold.iterations
+    assert abs(turn.cost - hold.cost) < 1e-6 * hold.cost

@@ -46,10 +46,14 @@ time limit at ``_LONG_PERIODS`` budgets, in the solve thread; the step waits for
 deadline, then the steps keep holding or following the plan): at rest from the current state;
 on a plan from the state its next ``_LONG_PERIODS`` nodes put the wheels in, for the commands
 predicted from then. Its result warm-starts the regular solve of the step the wheels get there,
-and a converged plan from there is the fallback plan from then on. (A solve from rest toward a
-new ICM needs 16-35 IPOPT iterations; restarted each period it got two and never converged:
-notes/mpc.md, eleventh session.) Only with IPOPT (``deadline``); with ``budget_clock="cpu"``
-only at rest, in the caller's thread: that step overruns its budget and holds the wheels.
+and a converged plan from there is the fallback plan from then on. (Restarted each period, a
+solve from rest toward a new ICM got two iterations and never converged: notes/mpc.md,
+eleventh session.) Only with IPOPT (``deadline``); with ``budget_clock="cpu"`` only at rest,
+in the caller's thread: that step overruns its budget and holds the wheels. A start from rest
+toward a new ICM starts from :meth:`~icmplan.ocp.OCP.guess_turn` (the wheels turned along the
+great circle to the command's ICM within the steering limits), solved with IPOPT's own initial
+multipliers: 8-12 iterations on eight captured starts, against 9-35 from the wheels held
+(notes/mpc.md, fourteenth session).
 
 After every optimiser step the PID's output is re-seeded with the ICM sent (``sync``), so a
 PID fallback continues without a bump.
@@ -106,8 +110,9 @@ _CHECK_RTOL = 1e-7
 #: per unit rho) exceeds this was not coordinated yet: the next solve stays soft.
 _COORD_TOL = 1e-9
 #: The long solve (MPCController._long): IPOPT's time limit in budgets, and how many steps
-#: ahead on the plan it starts. From rest a solve needs 16-35 iterations (45-90 ms here);
-#: restarted every period it got two and never converged.
+#: ahead on the plan it starts. From rest a solve needed 16-35 iterations (45-90 ms here)
+#: from the wheels held, 8-12 (22 ms on average) from OCP.guess_turn; restarted every period it got
+#: two and never converged.
 _LONG_PERIODS = 6
 #: Plan nodes sent in a row (solves that did not converge) before a long solve from the
 #: plan's state ahead (MPCController._solve_ahead): the plan is for the command as it was,
@@ -274,10 +279,15 @@ class MPCController:
         # the caller's thread: that step overruns its budget and holds the wheels, and the
         # next starts from its result (a second thread would compete with parallel cells).
         self._long: OCP | None = None
+        # The long solver with IPOPT's own initial multipliers, for a guess that has none (a
+        # start from rest from OCP.guess_turn): from zero multipliers IPOPT needed more
+        # iterations (notes/mpc.md, fourteenth session).
+        self._cold: OCP | None = None
         if self.config.solver == "ipopt" and self.config.deadline:
             long_s = _IPOPT_TIME_SHARE * _LONG_PERIODS * self.budget_ms * 1e-3
             key = "max_cpu_time" if cpu_clock else "max_wall_time"
             self._long = self.ocp.with_options({key: long_s})
+            self._cold = self.ocp.with_options({key: long_s, "warm_start_init_point": "no"})
         # A solve running after its step: its future, the steps since, the state it starts
         # from, and the step (from its launch) whose state that is (0: the launch's; more: a
         # long solve ahead on the plan, _solve_ahead).
@@ -294,8 +304,9 @@ class MPCController:
         zero = np.zeros((self.config.horizon, 3))
         self.ocp.solve(rest, zero, soft=True)
         self.ocp.solve(rest, zero, soft=False)
-        if self._long is not None:
-            self._long.solve(rest, zero, soft=False)
+        for ocp in (self._long, self._cold):
+            if ocp is not None:
+                ocp.solve(rest, zero, soft=False)
 
     def _clear(self) -> None:
         """The per-run state: no plan yet, deadband holding, the first solve soft."""
@@ -390,7 +401,8 @@ class MPCController:
             # each get two IPOPT iterations, too few to converge from rest.
             ocp = self.ocp
             if self._long is not None and not soft and _at_rest(state):
-                ocp = self._long
+                # A guess without multipliers (a seed): IPOPT's own initial ones.
+                ocp = self._cold if self._cold is not None and guess.lam_x is None else self._long
 
             def solve() -> OCPResult:
                 return ocp.solve(
@@ -804,10 +816,10 @@ class MPCController:
         rows[small] = 0.0
         return rows
 
-    def _warm_start(self, state: WheelState, cmds: np.ndarray) -> Guess | None:
+    def _warm_start(self, state: WheelState, cmds: np.ndarray) -> Guess:
         g = self._guess
         if g is None:
-            return None  # the OCP seeds toward the command
+            return self._seed(state, cmds)
         scale = np.array([1.0, 1.0, self.platform.d_max])
         moving = np.linalg.norm(cmds * scale, axis=1) > 0.0
         if not np.any(moving):
@@ -819,8 +831,18 @@ class MPCController:
             # When only previewed motion is ahead and the seeded optimum stayed at rest, don't
             # seed again (a cold start every step) until the motion is commanded now.
             self._seeded = True
-            return self.ocp.guess_hold(state, cmds)
+            return self._seed(state, cmds)
         return g
+
+    def _seed(self, state: WheelState, cmds: np.ndarray) -> Guess:
+        """A guess without multipliers toward the commands: at rest, for the cold long
+        solver, the wheels turned along the great circle to the command's ICM
+        (:meth:`~icmplan.ocp.OCP.guess_turn`); else (or with nothing commanded) the wheels
+        held with a small rho along their direction (:meth:`~icmplan.ocp.OCP.guess_hold`)."""
+        turn = None
+        if self._cold is not None and _at_rest(state):
+            turn = self.ocp.guess_turn(state, cmds)
+        return self.ocp.guess_hold(state, cmds) if turn is None else turn
 
     def _exact(self, ahead: np.ndarray, state: WheelState, acc0: np.ndarray) -> _Plan | None:
         """The plan that follows the predicted (or previewed) commands ``ahead`` exactly from

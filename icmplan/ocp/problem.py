@@ -25,6 +25,12 @@ __all__ = ["OCP", "ShiftTail"]
 #: ICM (the MPC's one-step shift) or brake each wheel's steering (long shifts).
 ShiftTail = Literal["continue", "brake"]
 
+#: Samples of the great-circle path of :meth:`OCP.guess_turn` (its wheel angles are
+#: interpolated between them).
+_TURN_SAMPLES = 129
+#: Ratio of consecutive candidate durations of that turn.
+_TURN_RATIO = 1.03
+
 
 class OCP:
     """The NLP of an :class:`OCPSpec`, built once; :meth:`solve` per step.
@@ -283,6 +289,76 @@ class OCP:
             self._set_stage(x, k, (r_prev, v_prev), (s_k, r_k, v_k), rho_k, u)
             s_prev, r_prev, v_prev = s_k, r_k, v_k
         return Guess(x)
+
+    def guess_turn(self, state: WheelState, commands: np.ndarray) -> Guess | None:
+        """A coordinated guess for a start from rest toward the commands' ICM: the ICM
+        direction moved along the great circle from the one the wheels agree on to the last
+        non-zero command's, on the smoothstep ``s = 10x³ − 15x⁴ + 6x⁵`` of ``x = t/T``, with
+        ``T`` the shortest (of a grid 3 % apart) that keeps every wheel's angle within its steering
+        rate, acceleration and jerk limits from ``state``; each node's wheels exactly on its
+        ICM, and rho the command's component along the direction, rising at most at half the
+        drive acceleration (per unit rho). None when every command is zero.
+
+        :meth:`guess_hold` keeps the wheels where they are, at the saddle the cost has in the
+        ICM direction at rho = 0; from there IPOPT needed 9-35 iterations (175 on eight
+        captured starts from rest), from this guess 8-11 (74) with its own initial multipliers
+        (``warm_start_init_point`` "no"), to the same optima (notes/mpc.md, fourteenth
+        session). For a start from rest: the profile starts with zero rate and acceleration.
+        """
+        p = self.spec.platform
+        lim = p.limits
+        n, dt = self.horizon, self.spec.step
+        scale = np.array([1.0, 1.0, p.d_max])
+        c = np.asarray(commands, dtype=float).reshape(n, 3) * scale
+        nz = np.flatnonzero(np.linalg.norm(c, axis=1) > 1e-9)
+        if not len(nz):
+            return None
+        target = c[nz[-1]] / np.linalg.norm(c[nz[-1]])
+        steer0 = np.asarray(state.steer, float)
+        u0 = _direction_of_wheels(p, steer0)
+        if float(u0 @ target) < 0.0:
+            u0 = -u0
+        # The path: wheel angles along the great circle, sampled in s and unwrapped (mod pi).
+        path_u = _slerp(u0, target, np.linspace(0.0, 1.0, _TURN_SAMPLES))
+        ax, ay = axis_velocities(p, path_u / scale)
+        raw = np.arctan2(ay, ax)
+        first = nearest_branch(raw[0], np.hypot(ax[0], ay[0]), steer0)
+        step = np.diff(raw, axis=0)
+        step = (step + np.pi / 2) % np.pi - np.pi / 2
+        path = first + np.vstack([np.zeros_like(first), np.cumsum(step, axis=0)])
+        # Every candidate T at once (a geometric grid, 3 % apart, up to 100 s); the shortest
+        # whose profile keeps every wheel within its rate, acceleration and jerk limits.
+        T = dt * _TURN_RATIO ** np.arange(int(math.log(100.0 / dt) / math.log(_TURN_RATIO)) + 1)
+        x = np.minimum(dt * np.arange(1, n + 1)[None] / T[:, None], 1.0)  # (T, N)
+        s_all = x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
+        pos = s_all * (_TURN_SAMPLES - 1)
+        i = np.minimum(pos.astype(int), _TURN_SAMPLES - 2)
+        w = (pos - i)[..., None]
+        steer_all = (1.0 - w) * path[i] + w * path[i + 1]  # (T, N, W)
+        before = np.broadcast_to(steer0, (len(T), 1, len(steer0)))
+        rate = np.diff(np.concatenate([before, steer_all], axis=1), axis=1) / dt
+        r0 = np.broadcast_to(np.asarray(state.steer_rate, float), before.shape)
+        acc = np.diff(np.concatenate([r0, rate], axis=1), axis=1) / dt
+        jerk = np.diff(np.concatenate([np.zeros_like(before), acc], axis=1), axis=1) / dt
+        ok = (
+            np.all(np.abs(rate) <= lim.steer_rate, axis=(1, 2))
+            & np.all(np.abs(acc) <= lim.steer_accel, axis=(1, 2))
+            & np.all(np.abs(jerk) <= lim.steer_jerk, axis=(1, 2))
+        )
+        best = int(np.argmax(ok)) if ok.any() else len(T) - 1
+        s, near = s_all[best], steer_all[best]
+        u = _slerp(u0, target, s)
+        ax, ay = axis_velocities(p, u / scale)
+        steer = nearest_branch(np.arctan2(ay, ax), np.hypot(ax, ay), near)
+        factor = ax * np.cos(steer) + ay * np.sin(steer) + (u[:, 2] / p.d_max)[:, None] * p.offsets
+        want = np.maximum(np.sum(u * c, axis=1), 0.0)
+        rise = 0.5 * lim.drive_accel * dt / np.maximum(np.max(np.abs(factor), axis=1), 1e-9)
+        rho = np.zeros(n)
+        for k in range(n):
+            rho[k] = min(want[k], (rho[k - 1] if k else 0.0) + rise[k])
+        # A node at rho = 0 keeps its own direction (guess_from_wheels takes the twist's).
+        direction = u * np.maximum(rho, 1e-9)[:, None]
+        return self.guess_from_wheels(state, steer, rho[:, None] * factor, direction)
 
     def _set_stage(
         self,
@@ -614,6 +690,16 @@ def _branch_nearest(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.
 def _speed_factor(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
     ax, ay = _axis_dir(platform, u)
     return ax * np.cos(steer) + ay * np.sin(steer) + u[2] / platform.d_max * platform.offsets
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points ``s`` (shape (m,), 0..1) of the great circle from unit ``a`` to unit ``b``,
+    shape (m, 3)."""
+    om = math.acos(float(np.clip(a @ b, -1.0, 1.0)))
+    s = np.asarray(s, float)[:, None]
+    if om < 1e-9:
+        return np.repeat(a[None], len(s), axis=0)
+    return (np.sin((1.0 - s) * om) * a + np.sin(s * om) * b) / math.sin(om)
 
 
 def _direction_of_wheels(platform: Platform, steer: np.ndarray) -> np.ndarray:
