@@ -388,7 +388,7 @@ class MPCController:
             reason = "solver: a long solve from the plan's state ahead"
             follow_exactly()
         else:
-            guess = self._warm_start(state, cmds)
+            guess, turn = self._warm_start(state, cmds)
             # After a PID fallback (or from an unknown initial state) the wheels may agree on
             # no ICM: let the OCP restore coordination through its penalised slacks instead of
             # being infeasible (OCPSpec.slip_penalty). A real-time iteration off its plan needs
@@ -401,8 +401,8 @@ class MPCController:
             # each get two IPOPT iterations, too few to converge from rest.
             ocp = self.ocp
             if self._long is not None and not soft and _at_rest(state):
-                # A guess without multipliers (a seed): IPOPT's own initial ones.
-                ocp = self._cold if self._cold is not None and guess.lam_x is None else self._long
+                # From a turn toward the command (no multipliers): IPOPT's own initial ones.
+                ocp = self._cold if turn and self._cold is not None else self._long
 
             def solve() -> OCPResult:
                 return ocp.solve(
@@ -816,7 +816,9 @@ class MPCController:
         rows[small] = 0.0
         return rows
 
-    def _warm_start(self, state: WheelState, cmds: np.ndarray) -> Guess:
+    def _warm_start(self, state: WheelState, cmds: np.ndarray) -> tuple[Guess, bool]:
+        """The guess of this step's solve, and whether it is a turn from rest toward the
+        commands' ICM (:meth:`_seed`)."""
         g = self._guess
         if g is None:
             return self._seed(state, cmds)
@@ -824,7 +826,7 @@ class MPCController:
         moving = np.linalg.norm(cmds * scale, axis=1) > 0.0
         if not np.any(moving):
             self._seed_stayed = False
-            return g
+            return g, False
         rho = g.x[self.ocp.layout.rho]
         if float(np.max(np.abs(rho))) < 1e-4 and (moving[0] or not self._seed_stayed):
             # From rest the cost has a saddle in the ICM direction: seed toward the command.
@@ -832,17 +834,21 @@ class MPCController:
             # seed again (a cold start every step) until the motion is commanded now.
             self._seeded = True
             return self._seed(state, cmds)
-        return g
+        return g, False
 
-    def _seed(self, state: WheelState, cmds: np.ndarray) -> Guess:
-        """A guess without multipliers toward the commands: at rest, for the cold long
-        solver, the wheels turned along the great circle to the command's ICM
-        (:meth:`~icmplan.ocp.OCP.guess_turn`); else (or with nothing commanded) the wheels
-        held with a small rho along their direction (:meth:`~icmplan.ocp.OCP.guess_hold`)."""
-        turn = None
+    def _seed(self, state: WheelState, cmds: np.ndarray) -> tuple[Guess, bool]:
+        """A guess without multipliers toward the commands, and whether it is a turn: at
+        rest, for the cold long solver, the wheels turned along the great circle to the
+        command's ICM (:meth:`~icmplan.ocp.OCP.guess_turn`); else (or with nothing
+        commanded) the wheels held with a small rho along their direction
+        (:meth:`~icmplan.ocp.OCP.guess_hold`), for the warm long solver: with IPOPT's own
+        initial multipliers the first solve of a run at a zero command missed its 20 ms
+        deadline (steering/5, rotate_to_translate), with zero ones it took 3 iterations."""
         if self._cold is not None and _at_rest(state):
             turn = self.ocp.guess_turn(state, cmds)
-        return self.ocp.guess_hold(state, cmds) if turn is None else turn
+            if turn is not None:
+                return turn, True
+        return self.ocp.guess_hold(state, cmds), False
 
     def _exact(self, ahead: np.ndarray, state: WheelState, acc0: np.ndarray) -> _Plan | None:
         """The plan that follows the predicted (or previewed) commands ``ahead`` exactly from
