@@ -52,7 +52,7 @@ eleventh session.) Only with IPOPT (``deadline``); with ``budget_clock="cpu"`` o
 in the caller's thread: that step overruns its budget and holds the wheels. A start from rest
 toward a new ICM starts from :meth:`~icmplan.ocp.OCP.guess_turn` (the wheels turned along the
 great circle to the command's ICM within the steering limits), solved with IPOPT's own initial
-multipliers: 8-12 iterations on eight captured starts, against 9-35 from the wheels held
+multipliers: 7-12 iterations on eight captured starts, against 9-35 from the wheels held
 (notes/mpc.md, fourteenth session).
 
 After every optimiser step the PID's output is re-seeded with the ICM sent (``sync``), so a
@@ -110,9 +110,9 @@ _CHECK_RTOL = 1e-7
 #: per unit rho) exceeds this was not coordinated yet: the next solve stays soft.
 _COORD_TOL = 1e-9
 #: The long solve (MPCController._long): IPOPT's time limit in budgets, and how many steps
-#: ahead on the plan it starts. From rest a solve needed 16-35 iterations (45-90 ms here)
-#: from the wheels held, 8-12 (22 ms on average) from OCP.guess_turn; restarted every period it got
-#: two and never converged.
+#: ahead on the plan it starts. From rest a solve needed 9-35 iterations (up to 90 ms here)
+#: from the wheels held, 7-12 (22 ms on average) from OCP.guess_turn; restarted every period
+#: it got two and never converged.
 _LONG_PERIODS = 6
 #: Plan nodes sent in a row (solves that did not converge) before a long solve from the
 #: plan's state ahead (MPCController._solve_ahead): the plan is for the command as it was,
@@ -279,9 +279,10 @@ class MPCController:
         # the caller's thread: that step overruns its budget and holds the wheels, and the
         # next starts from its result (a second thread would compete with parallel cells).
         self._long: OCP | None = None
-        # The long solver with IPOPT's own initial multipliers, for a guess that has none (a
-        # start from rest from OCP.guess_turn): from zero multipliers IPOPT needed more
-        # iterations (notes/mpc.md, fourteenth session).
+        # The long solver with IPOPT's own initial multipliers, for a start from rest seeded
+        # with OCP.guess_turn (which has none): from zero multipliers IPOPT needed 88
+        # iterations on eight captured starts, with its own 74 (notes/mpc.md, fourteenth
+        # session).
         self._cold: OCP | None = None
         if self.config.solver == "ipopt" and self.config.deadline:
             long_s = _IPOPT_TIME_SHARE * _LONG_PERIODS * self.budget_ms * 1e-3

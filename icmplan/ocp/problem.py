@@ -294,16 +294,17 @@ class OCP:
         """A coordinated guess for a start from rest toward the commands' ICM: the ICM
         direction moved along the great circle from the one the wheels agree on to the last
         non-zero command's, on the smoothstep ``s = 10x³ − 15x⁴ + 6x⁵`` of ``x = t/T``, with
-        ``T`` the shortest (of a grid 3 % apart) that keeps every wheel's angle within its steering
-        rate, acceleration and jerk limits from ``state``; each node's wheels exactly on its
-        ICM, and rho the command's component along the direction, rising at most at half the
-        drive acceleration (per unit rho). None when every command is zero.
+        ``T`` the shortest (of a grid 3 % apart) that keeps every wheel's angle within its
+        steering rate, acceleration and jerk limits from ``state`` (at rest: zero
+        acceleration); each node's wheels exactly on its ICM, and rho the command's component
+        along the direction, rising at most at half the drive acceleration (per unit rho).
+        None when every command is zero.
 
         :meth:`guess_hold` keeps the wheels where they are, at the saddle the cost has in the
         ICM direction at rho = 0; from there IPOPT needed 9-35 iterations (175 on eight
-        captured starts from rest), from this guess 8-11 (74) with its own initial multipliers
+        captured starts from rest), from this guess 7-12 (74) with its own initial multipliers
         (``warm_start_init_point`` "no"), to the same optima (notes/mpc.md, fourteenth
-        session). For a start from rest: the profile starts with zero rate and acceleration.
+        session).
         """
         p = self.spec.platform
         lim = p.limits
