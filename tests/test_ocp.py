@@ -9,6 +9,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import random_platform
 
 from icmplan import Platform, estimate_twist, wheel_setpoints
 from icmplan.kinematics import twist_to_icm
@@ -482,3 +483,25 @@ def test_a_turn_from_rest_is_coordinated_within_the_steering_limits_and_solves_f
     assert hold.success and turn.success, (hold.status, turn.status)
     assert turn.iterations < hold.iterations
     assert abs(turn.cost - hold.cost) < 1e-6 * hold.cost
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_turn_from_rest_keeps_any_platforms_wheels_on_one_icm(seed: int) -> None:
+    """``guess_turn`` on random bases (2-6 wheels, off-centred contact points) from wheels at
+    rest on a random ICM toward a random command: finite, every node without slip, the first
+    node next to the start (the turn begins at rest)."""
+    rng = np.random.default_rng(seed)
+    platform = random_platform(rng)
+    n = 10
+    ocp = OCP(OCPSpec(platform, horizon=n, jerk=True), solver=False)
+    start = moving_state(platform, rng.normal(size=3))
+    zero = np.zeros_like(start.steer)
+    state = WheelState(start.steer, zero, zero, zero)
+    g = ocp.guess_turn(state, np.tile(rng.normal(size=3), (n, 1)))
+    assert g is not None and np.all(np.isfinite(g.x))
+    lay = ocp.layout
+    steer, speed = g.x[lay.steer], g.x[lay.speed]
+    for k in range(n):
+        _, slip = estimate_twist(platform, steer[k], speed[k])
+        assert np.max(slip) < 1e-9
+    assert np.max(np.abs(steer[0] - state.steer)) < 0.1
