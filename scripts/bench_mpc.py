@@ -33,8 +33,10 @@ ROOT = Path(__file__).resolve().parent.parent
 #: from rest (step 50) and translation added during it (step 125) -- the hard steps.
 SCENARIOS = (("slalom.toml", 0, 100), ("step90.toml", 100, 200), ("fig10.toml", 20, 170))
 
-#: The MPC's cost weights (``MPCSettings``), used by every option and by do-mpc.
-MPC_WEIGHTS = MPCSettings().ocp_spec(Platform.care_o_bot_3()).weights
+#: The MPC's cost weights (``MPCSettings``), used by every option and by do-mpc; the
+#: real-time iteration's (node 0 not weighted up, ``RTI_WEIGHTS``) by the ``rti`` options.
+MPC_WEIGHTS = MPCSettings().cost_weights
+RTI_WEIGHTS = MPCSettings(solver="rti").cost_weights
 #: Solver options measured: label -> OCPSpec keywords. ``ipopt`` is the MPC's default (the
 #: barrier parameter held at 1e-3, ``MPCSettings.barrier``, and the jerk rows);
 #: ``ipopt-exact`` drives the barrier to zero; the others plan without jerk rows.
@@ -84,7 +86,8 @@ def window(c: np.ndarray, k: int, n: int) -> np.ndarray:
 
 
 def run_icmplan(platform: Platform, cmds: np.ndarray, n: int, kw: dict[str, Any]) -> dict[str, Any]:
-    ocp = OCP(OCPSpec(platform, horizon=n, weights=MPC_WEIGHTS, **kw))
+    weights = RTI_WEIGHTS if kw.get("rti") else MPC_WEIGHTS
+    ocp = OCP(OCPSpec(platform, horizon=n, weights=weights, **kw))
     state = WheelState.at_rest(platform)
     guess = None
     acc = np.zeros(platform.n_wheels)

@@ -13,7 +13,7 @@ import pytest
 from icmplan import Platform
 from icmplan.controllers import make_controller
 from icmplan.controllers.base import Mode, WheelState
-from icmplan.controllers.mpc import MPC_WEIGHTS, MPCController, MPCSettings
+from icmplan.controllers.mpc import MPC_WEIGHTS, RTI_WEIGHTS, MPCController, MPCSettings
 from icmplan.errors import InputError
 from icmplan.ocp import OCP
 from icmplan.runfile import summarize
@@ -219,7 +219,15 @@ def test_recovery_from_uncoordinated_wheels_stays_soft_until_coordinated(cob: Pl
 
 def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) -> None:
     s = MPCSettings(weights={"track": 2.0})
-    assert s.weights.track == 2.0 and s.weights.steer_accel == MPC_WEIGHTS.steer_accel != 1e-6
+    assert s.cost_weights.track == 2.0
+    assert s.cost_weights.steer_accel == MPC_WEIGHTS.steer_accel != 1e-6
+    # Each solver's defaults: the real-time iteration's node 0 not weighted up, a dict over them,
+    # a Weights as it is.
+    assert MPCSettings().weights == MPC_WEIGHTS and MPC_WEIGHTS.track_first == 30.0
+    assert MPCSettings(solver="rti").weights == RTI_WEIGHTS and RTI_WEIGHTS.track_first == 1.0
+    assert MPCSettings(solver="rti", weights={"track": 2.0}).cost_weights.track_first == 1.0
+    assert MPCSettings(solver="rti", weights=MPC_WEIGHTS).weights == MPC_WEIGHTS
+    assert MPCSettings(solver="rti").ocp_spec(cob).weights == RTI_WEIGHTS
     for bad in (
         {"weights": {"track": -1.0}},
         {"weights": {"track": float("nan")}},

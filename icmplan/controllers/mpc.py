@@ -80,6 +80,7 @@ import numpy as np
 
 from icmplan.controllers.mpc_settings import (
     MPC_WEIGHTS,
+    RTI_WEIGHTS,
     SOLVERS,
     MPCSettings,
     MPCSolver,
@@ -100,7 +101,15 @@ from icmplan.ocp import (
 from icmplan.platform import Platform
 from icmplan.state import WITHIN_LIMITS, Mode, Setpoint, WheelState
 
-__all__ = ["MPC_WEIGHTS", "SOLVERS", "MPCController", "MPCSettings", "MPCSolver", "Prediction"]
+__all__ = [
+    "MPC_WEIGHTS",
+    "RTI_WEIGHTS",
+    "SOLVERS",
+    "MPCController",
+    "MPCSettings",
+    "MPCSolver",
+    "Prediction",
+]
 
 
 #: Relative tolerance on the limits when checking the optimiser's first node; beyond it the step
@@ -748,7 +757,7 @@ class MPCController:
 
     def settings(self) -> dict[str, Any]:
         d = asdict(self.config)
-        d["weights"] = asdict(self.config.weights)
+        d["weights"] = asdict(self.config.cost_weights)
         d["budget_ms"] = self.budget_ms
         return d
 

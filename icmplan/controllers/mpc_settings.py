@@ -17,6 +17,7 @@ from icmplan.platform import Platform
 
 __all__ = [
     "MPC_WEIGHTS",
+    "RTI_WEIGHTS",
     "SOLVERS",
     "MPCSettings",
     "MPCSolver",
@@ -39,6 +40,14 @@ _PARAMETRISATIONS = ("unit", "spherical")
 #: steering limits); the lateral term on a moving wheel's steering, which settles the 90° step
 #: (notes/mpc.md, seventh session).
 MPC_WEIGHTS = Weights(steer_accel=1e-5, steer_rate=0.0, lateral=3e-2, track_first=30.0)
+#: The real-time iteration's weights (``solver="rti"``): :data:`MPC_WEIGHTS` with node 0's
+#: tracking weighted like the others'. With node 0 at 30x, the one Gauss-Newton step from the
+#: shifted plan moves node 0 further than its linearisation holds: on the bench stream
+#: (`scripts/bench_mpc.py`, N = 20, one step) 111 of 350 first nodes missed their constraints
+#: and p99 was 9.1 ms, against 18 and 3.6-4.2 ms at 1x; in closed loop (no smoothing, the CPU
+#: clock) the fallback over the bundled scenarios fell from 0-5.3 % to 0-1.0 %, the tracking
+#: within 2 % (notes/mpc.md, fourteenth session).
+RTI_WEIGHTS = replace(MPC_WEIGHTS, track_first=1.0)
 
 
 def setting_error(what: str) -> InputError:
@@ -56,15 +65,19 @@ def _number(name: str, value: Any, *, positive: bool = False, allow_none: bool =
         raise setting_error(f"{name} must be a finite {need} number{tail}, got {value!r}")
 
 
-def _weights(value: Any) -> Weights:
-    if isinstance(value, Weights):
+def _weights(value: Any, base: Weights) -> Weights:
+    """``value`` as weights: a :class:`Weights` as it is, a dict of fields over ``base``, None
+    ``base``."""
+    if value is None:
+        w = base
+    elif isinstance(value, Weights):
         w = value
     elif isinstance(value, Mapping):
         known = {f.name for f in fields(Weights)}
         unknown = sorted(set(value) - known)
         if unknown:
             raise setting_error(f"unknown weights {unknown} (known: {', '.join(sorted(known))})")
-        w = replace(MPC_WEIGHTS, **dict(value))
+        w = replace(base, **dict(value))
     else:
         raise setting_error(f"weights must be a Weights or a dict of its fields, got {value!r}")
     for f in fields(Weights):
@@ -117,9 +130,10 @@ class MPCSettings:
         twice the drive acceleration) is held.
     predict_tau : float
         Decay time of the extrapolated rate, s.
-    weights : Weights or dict
-        Cost weights (:class:`icmplan.ocp.Weights`); a dict gives fields over
-        :data:`MPC_WEIGHTS`.
+    weights : Weights or dict or None
+        Cost weights (:class:`icmplan.ocp.Weights`); a dict gives fields over the solver's
+        defaults, None (the default) those defaults: :data:`RTI_WEIGHTS` for ``"rti"``,
+        :data:`MPC_WEIGHTS` otherwise. A Weights after construction.
     jerk : bool
         Bound the steering and drive jerk in the OCP (``OCPSpec.jerk``, from the wheels'
         measured accelerations), so that the setpoints satisfy every limit the Ruckig smoother
@@ -167,7 +181,7 @@ class MPCSettings:
     preview: bool = False
     predict: Prediction = "extrapolate"
     predict_tau: float = 0.3
-    weights: Weights = MPC_WEIGHTS
+    weights: Weights | Mapping[str, float] | None = None
     deadline: bool = True
     jerk: bool = True
     jerk_margin: float = 1.0
@@ -220,9 +234,16 @@ class MPCSettings:
             raise setting_error("need 0 ≤ deadband ≤ deadband_exit")
         if not isinstance(self.options, Mapping) or not isinstance(self.pid, Mapping):
             raise setting_error("options and pid must be tables (dicts)")
-        object.__setattr__(self, "weights", _weights(self.weights))
+        base = RTI_WEIGHTS if self.solver == "rti" else MPC_WEIGHTS
+        object.__setattr__(self, "weights", _weights(self.weights, base))
         object.__setattr__(self, "options", dict(self.options))
         object.__setattr__(self, "pid", dict(self.pid))
+
+    @property
+    def cost_weights(self) -> Weights:
+        """The cost weights (``weights`` as constructed: always a :class:`Weights`)."""
+        assert isinstance(self.weights, Weights)
+        return self.weights
 
     def solver_options(self) -> dict[str, Any]:
         """The OCP's solver options: ``options`` over, for IPOPT with a ``barrier``,
@@ -241,7 +262,7 @@ class MPCSettings:
         return OCPSpec(
             platform,
             horizon=self.horizon,
-            weights=self.weights,
+            weights=self.cost_weights,
             solver="sqpmethod" if self.solver == "rti" else self.solver,
             rti=self.solver == "rti",
             rti_steps=self.rti_steps,
