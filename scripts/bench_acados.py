@@ -149,6 +149,28 @@ def _finite(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _params(ocp: OCP, x0: Any, cmds: list[Any], nrms: list[Any]) -> Any:
+    """The OCP's parameter vector (``OCP.params``'s layout) as SX: the state ``x0``, the
+    commands and normalisers per node, the measured accelerations zero (they enter only the
+    jerk rows, which the rti spec has none of)."""
+    lay = ocp.layout
+    parts: list[tuple[slice, Any]] = [
+        (slice(lay.p_steer.start, lay.p_speed.stop), x0),
+        (lay.p_cmd, ca.vertcat(*cmds)),
+        (lay.p_norm, ca.vertcat(*nrms)),
+    ]
+    out = ca.SX.zeros(lay.n_p)
+    for sl, v in parts:
+        out[sl.start : sl.stop] = v
+    return out
+
+
+def _stage0_rows(ocp: OCP) -> int:
+    """Rows of stage 0 (its dynamics and path constraints)."""
+    rows = ocp.layout.g_stage[0]
+    return int(rows.stop - rows.start)
+
+
 def _gauss_newton(spec: OCPSpec, hess1: Any, x: Any, u: Any, p: Any, fx: Any) -> Any:
     """The Gauss-Newton Hessian of one stage's cost w.r.t. acados' ``[u_k, x_k]``.
 
@@ -159,12 +181,15 @@ def _gauss_newton(spec: OCPSpec, hess1: Any, x: Any, u: Any, p: Any, fx: Any) ->
     x_2 = F(x_1, u_1), is stage 1's Gauss-Newton Hessian in acados' variables.
     """
     two, _, opts2 = capture_ocp(dataclasses.replace(spec, horizon=2))
+    one, _, _ = capture_ocp(dataclasses.replace(spec, horizon=1))
     nu, nx = two.nu, two.nx
     zu, zx = ca.SX.zeros(nu), ca.SX.zeros(nx)
     z2 = ca.vertcat(zu, x, u, fx)  # [u_0, x_1, u_1, x_2]; stage 0 at u_0 = 0, x_0 = 0
-    p2 = ca.vertcat(zx, ca.SX.zeros(3), p[:3], ca.SX.zeros(1), p[3])  # [x0, cmd0, cmd1, nrm0, nrm1]
+    z3, z1 = ca.SX.zeros(3), ca.SX.zeros(1)
+    p2 = _params(two, zx, [z3, p[:3]], [z1, p[3]])  # stage 0 zero, stage 1 this stage's
     h2 = opts2["hess_lag"](z2, p2, 1.0, ca.SX.zeros(two.n_g))
-    h1 = hess1(ca.vertcat(zu, x), ca.vertcat(zx, ca.SX.zeros(4)), 1.0, ca.SX.zeros(two._ng_first))
+    p1 = _params(one, zx, [z3], [z1])
+    h1 = hess1(ca.vertcat(zu, x), p1, 1.0, ca.SX.zeros(_stage0_rows(two)))
     blk = h2[nu:, nu:]
     blk[:nx, :nx] = blk[:nx, :nx] - h1[nu:, nu:]
     t = ca.jacobian(ca.vertcat(x, u, fx), ca.vertcat(u, x))  # constant: linear dynamics
@@ -177,12 +202,15 @@ def stage_model(spec: OCPSpec) -> StageModel:
     one, nlp, opts = capture_ocp(dataclasses.replace(spec, horizon=1))
     nu, nx = one.nu, one.nx
     z, par, g, f = nlp["x"], nlp["p"], nlp["g"], nlp["f"]
-    npar = par.numel() - nx
-    # The layout this relies on (icmplan.ocp: OCP's docstring and OCP.params).
+    lay = one.layout
+    npar = 4  # per node: the command (3) and its tracking normaliser (1)
+    # The layout this relies on (icmplan.ocp: OCPLayout, and OCP.params).
     assert one.n_slack == 0, "coordination slacks are IPOPT-only; the rti spec has none"
+    assert not spec.jerk, "jerk rows (on the measured accelerations): not mirrored in acados"
     assert z.numel() == nu + nx, f"stage layout moved: n_x {z.numel()} != nu + nx"
-    assert npar == 4, f"parameter layout moved: {npar} per node, expected cmd (3) + nrm (1)"
-    assert g.numel() == one._ng_first, "terminal rows in the OCP: not mirrored in acados"
+    assert (lay.p_steer.start, lay.p_speed.stop) == (0, nx), "state not first in p"
+    assert lay.p_cmd.stop - lay.p_cmd.start == 3 and lay.p_norm.stop - lay.p_norm.start == 1
+    assert g.numel() == _stage0_rows(one), "terminal rows in the OCP: not mirrored in acados"
     assert "hess_lag" in opts, "no Gauss-Newton hess_lag in the sqpmethod options"
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", nu)
@@ -192,11 +220,11 @@ def stage_model(spec: OCPSpec) -> StageModel:
     jac_next = ca.Function("j", [z, par], [ca.jacobian(g[:nx], z[nu:])])
     jn = np.array(jac_next(np.zeros(nu + nx), np.zeros(par.numel())))
     assert np.array_equal(jn, np.eye(nx)), "dynamics rows are not x_{k+1} - F(x_k, u_k)"
-    g_at0, _ = gf(ca.vertcat(u, ca.SX.zeros(nx)), ca.vertcat(x, p))
+    g_at0, _ = gf(ca.vertcat(u, ca.SX.zeros(nx)), _params(one, x, [p[:3]], [p[3]]))
     fx = -g_at0[:nx]
     # ... and the path constraints and cost with x_{k+1} = F substituted.
     znext = ca.vertcat(u, fx)
-    gk, fk = gf(znext, ca.vertcat(x, p))
+    gk, fk = gf(znext, _params(one, x, [p[:3]], [p[3]]))
     h = gk[nx:]
     hess = _gauss_newton(spec, opts["hess_lag"], x, u, p, fx)
     lh, uh = _finite(one.layout.lbg[nx:], one.layout.ubg[nx:])
@@ -357,7 +385,9 @@ class Loop:
         gx = guess.x.reshape(n, nu + nx)
         t0 = time.perf_counter()
         par = self.ocp.params(self.state, win)
-        x0, pk = par[:nx], np.column_stack([par[nx : nx + 3 * n].reshape(n, 3), par[nx + 3 * n :]])
+        lay = self.ocp.layout
+        x0 = par[:nx]
+        pk = np.column_stack([par[lay.p_cmd].reshape(n, 3), par[lay.p_norm]])
         s.set(0, "lbx", x0)
         s.set(0, "ubx", x0)
         s.set(0, "x", x0)
