@@ -47,6 +47,7 @@ __all__ = [
     "polar_icm",
     "scaled_twist",
     "setpoint_jacobian",
+    "slerp",
     "steering_directions",
     "twist_to_icm",
     "unscaled_twist",
@@ -246,6 +247,20 @@ def wrap_angle(a: Any) -> Any:
     # An angle a rounding error above pi lands on −pi (mod rounds up to 2·pi): keep it half-open.
     w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
     return float(w) if np.ndim(w) == 0 else w
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: Any) -> np.ndarray:
+    """Points of the great circle from unit vector ``a`` to unit vector ``b``, at fractions ``t``
+    (shape (m,), 0..1) of the arc: shape (m, len(a)), each normalised (a straight line when
+    ``a`` and ``b`` coincide)."""
+    t = np.asarray(t, float)
+    dot = float(np.clip(np.dot(a, b), -1.0, 1.0))
+    om = math.acos(dot)
+    if om < 1e-12:
+        out = np.outer(1 - t, a) + np.outer(t, b)
+    else:
+        out = (np.outer(np.sin((1 - t) * om), a) + np.outer(np.sin(t * om), b)) / math.sin(om)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def flip_icm(icm: Any) -> np.ndarray:

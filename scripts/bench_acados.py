@@ -154,14 +154,10 @@ def _params(ocp: OCP, x0: Any, cmds: list[Any], nrms: list[Any]) -> Any:
     commands and normalisers per node, the measured accelerations zero (they enter only the
     jerk rows, which the rti spec has none of)."""
     lay = ocp.layout
-    parts: list[tuple[slice, Any]] = [
-        (slice(lay.p_steer.start, lay.p_speed.stop), x0),
-        (lay.p_cmd, ca.vertcat(*cmds)),
-        (lay.p_norm, ca.vertcat(*nrms)),
-    ]
     out = ca.SX.zeros(lay.n_p)
-    for sl, v in parts:
-        out[sl.start : sl.stop] = v
+    out[lay.p_steer.start : lay.p_speed.stop] = x0
+    out[lay.p_cmd.start : lay.p_cmd.stop] = ca.vertcat(*cmds)
+    out[lay.p_norm.start : lay.p_norm.stop] = ca.vertcat(*nrms)
     return out
 
 
@@ -171,17 +167,17 @@ def _stage0_rows(ocp: OCP) -> int:
     return int(rows.stop - rows.start)
 
 
-def _gauss_newton(spec: OCPSpec, hess1: Any, x: Any, u: Any, p: Any, fx: Any) -> Any:
+def _gauss_newton(spec: OCPSpec, one: OCP, hess1: Any, x: Any, u: Any, p: Any, fx: Any) -> Any:
     """The Gauss-Newton Hessian of one stage's cost w.r.t. acados' ``[u_k, x_k]``.
 
     icmplan's ``hess_lag`` (``2·JᵀJ`` of the cost's residuals w.r.t. the decision vector) of a
     one-stage OCP misses the residuals' dependence on x_k, a parameter there. Stage 1 of a
     two-stage OCP has it as a decision variable: its block (x_1, u_1, x_2) of the two-stage
     Hessian, minus stage 0's (the one-stage Hessian, at the same point), chained through
-    x_2 = F(x_1, u_1), is stage 1's Gauss-Newton Hessian in acados' variables.
+    x_2 = F(x_1, u_1), is stage 1's Gauss-Newton Hessian in acados' variables. ``one`` is the
+    one-stage OCP whose ``hess_lag`` ``hess1`` is.
     """
     two, _, opts2 = capture_ocp(dataclasses.replace(spec, horizon=2))
-    one, _, _ = capture_ocp(dataclasses.replace(spec, horizon=1))
     nu, nx = two.nu, two.nx
     zu, zx = ca.SX.zeros(nu), ca.SX.zeros(nx)
     z2 = ca.vertcat(zu, x, u, fx)  # [u_0, x_1, u_1, x_2]; stage 0 at u_0 = 0, x_0 = 0
@@ -189,7 +185,7 @@ def _gauss_newton(spec: OCPSpec, hess1: Any, x: Any, u: Any, p: Any, fx: Any) ->
     p2 = _params(two, zx, [z3, p[:3]], [z1, p[3]])  # stage 0 zero, stage 1 this stage's
     h2 = opts2["hess_lag"](z2, p2, 1.0, ca.SX.zeros(two.n_g))
     p1 = _params(one, zx, [z3], [z1])
-    h1 = hess1(ca.vertcat(zu, x), p1, 1.0, ca.SX.zeros(_stage0_rows(two)))
+    h1 = hess1(ca.vertcat(zu, x), p1, 1.0, ca.SX.zeros(one.n_g))
     blk = h2[nu:, nu:]
     blk[:nx, :nx] = blk[:nx, :nx] - h1[nu:, nu:]
     t = ca.jacobian(ca.vertcat(x, u, fx), ca.vertcat(u, x))  # constant: linear dynamics
@@ -226,7 +222,7 @@ def stage_model(spec: OCPSpec) -> StageModel:
     znext = ca.vertcat(u, fx)
     gk, fk = gf(znext, _params(one, x, [p[:3]], [p[3]]))
     h = gk[nx:]
-    hess = _gauss_newton(spec, opts["hess_lag"], x, u, p, fx)
+    hess = _gauss_newton(spec, one, opts["hess_lag"], x, u, p, fx)
     lh, uh = _finite(one.layout.lbg[nx:], one.layout.ubg[nx:])
     lbx, ubx = _finite(one.layout.lbx, one.layout.ubx)
     h_fun = ca.Function("h0", [x, u, p], [h, fx])

@@ -12,7 +12,13 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from icmplan.kinematics import axis_velocities, icm_to_twist, nearest_branch, wheel_direction
+from icmplan.kinematics import (
+    axis_velocities,
+    icm_to_twist,
+    nearest_branch,
+    slerp,
+    wheel_direction,
+)
 from icmplan.ocp.build import SOLVE_LOCK, Symbolic, build_nlp, make_solver
 from icmplan.ocp.layout import NLP, Guess, OCPResult, SolveStatus, StageDims, make_layout
 from icmplan.ocp.spec import RTI_TOL, OCPSpec
@@ -320,13 +326,11 @@ class OCP:
         if float(u0 @ target) < 0.0:
             u0 = -u0
         # The path: wheel angles along the great circle, sampled in s and unwrapped (mod pi).
-        path_u = _slerp(u0, target, np.linspace(0.0, 1.0, _TURN_SAMPLES))
+        path_u = slerp(u0, target, np.linspace(0.0, 1.0, _TURN_SAMPLES))
         ax, ay = axis_velocities(p, path_u / scale)
         raw = np.arctan2(ay, ax)
-        first = nearest_branch(raw[0], np.hypot(ax[0], ay[0]), steer0)
-        step = np.diff(raw, axis=0)
-        step = (step + np.pi / 2) % np.pi - np.pi / 2
-        path = first + np.vstack([np.zeros_like(first), np.cumsum(step, axis=0)])
+        path = np.unwrap(raw, period=np.pi, axis=0)
+        path += nearest_branch(raw[0], np.hypot(ax[0], ay[0]), steer0) - path[0]
         # Every candidate T at once (a geometric grid, 3 % apart, up to 100 s); the shortest
         # whose profile keeps every wheel within its rate, acceleration and jerk limits.
         T = dt * _TURN_RATIO ** np.arange(int(math.log(100.0 / dt) / math.log(_TURN_RATIO)) + 1)
@@ -348,7 +352,7 @@ class OCP:
         )
         best = int(np.argmax(ok)) if ok.any() else len(T) - 1
         s, near = s_all[best], steer_all[best]
-        u = _slerp(u0, target, s)
+        u = slerp(u0, target, s)
         ax, ay = axis_velocities(p, u / scale)
         steer = nearest_branch(np.arctan2(ay, ax), np.hypot(ax, ay), near)
         factor = ax * np.cos(steer) + ay * np.sin(steer) + (u[:, 2] / p.d_max)[:, None] * p.offsets
@@ -691,16 +695,6 @@ def _branch_nearest(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.
 def _speed_factor(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
     ax, ay = _axis_dir(platform, u)
     return ax * np.cos(steer) + ay * np.sin(steer) + u[2] / platform.d_max * platform.offsets
-
-
-def _slerp(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points ``s`` (shape (m,), 0..1) of the great circle from unit ``a`` to unit ``b``,
-    shape (m, 3)."""
-    om = math.acos(float(np.clip(a @ b, -1.0, 1.0)))
-    s = np.asarray(s, float)[:, None]
-    if om < 1e-9:
-        return np.repeat(a[None], len(s), axis=0)
-    return (np.sin((1.0 - s) * om) * a + np.sin(s * om) * b) / math.sin(om)
 
 
 def _direction_of_wheels(platform: Platform, steer: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from icmplan.kinematics import wheel_setpoints, wrap_angle
+from icmplan.kinematics import slerp, wheel_setpoints, wrap_angle
 from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
 
@@ -36,17 +36,6 @@ def wheels_for(platform: Platform, u: np.ndarray, steer: np.ndarray) -> tuple[An
     """Steering angles (branch nearest ``steer``) and speeds per unit rho for direction ``u``."""
     s, f = wheel_setpoints(platform, icm_of(u), steer)
     return np.asarray(s, float), np.asarray(f, float)
-
-
-def slerp(a: np.ndarray, b: np.ndarray, t: Any) -> np.ndarray:
-    t = np.asarray(t, float)
-    dot = float(np.clip(np.dot(a, b), -1.0, 1.0))
-    om = math.acos(dot)
-    if om < 1e-12:
-        out = np.outer(1 - t, a) + np.outer(t, b)
-    else:
-        out = (np.outer(np.sin((1 - t) * om), a) + np.outer(np.sin(t * om), b)) / math.sin(om)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def icm_rows(rho: np.ndarray, u: np.ndarray) -> np.ndarray:
