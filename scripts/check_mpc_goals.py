@@ -15,10 +15,12 @@ Sections (``--sections``, comma-separated; default all):
   rest-to-rest steering move of pi/2 (with jerk: Ruckig's time-optimal 1-DoF profile).
 
 Timing-dependent figures (fallback, step time) depend on the machine's load: ``--budget-ms
-1e9`` gives the unlimited-budget figures.
+1e9`` gives the unlimited-budget figures. ``--control-rate HZ`` runs both limit sets at another
+control rate (the budget is the period: 10 ms at 100 Hz).
 
     python scripts/check_mpc_goals.py [--sections default,greedy,step90] [--scenarios a,b]
-        [--limits care-o-bot-3,steering/5] [--budget-ms B] [--mpc key=value ...]
+        [--limits care-o-bot-3,steering/5] [--budget-ms B] [--control-rate HZ]
+        [--mpc key=value ...]
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from icmplan import Platform
 from icmplan.bounds import tracking_lower_bound
 from icmplan.controllers import make_controller
 from icmplan.controllers.mpc import MPCSettings
+from icmplan.errors import InputError
 from icmplan.runfile import Run, summarize
 from icmplan.scenario import Scenario, load_scenario
 from icmplan.sim import simulate
@@ -48,8 +51,12 @@ RATIO_FLOOR = 1e-4
 JERK_RTOL = 1e-6
 
 
-def platforms() -> dict[str, Platform]:
+def platforms(control_rate: float | None = None) -> dict[str, Platform]:
+    """Care-O-bot 3 and the same with 5x slower steering, at the preset's control rate (50 Hz)
+    or at ``control_rate``, Hz."""
     cob = Platform.care_o_bot_3()
+    if control_rate is not None:
+        cob = Platform(cob.name, cob.wheels, cob.limits, cob.d_max, control_rate)
     return {"care-o-bot-3": cob, "steering/5": cob.with_limits(cob.limits.scaled_steering(5.0))}
 
 
@@ -155,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default="", help="names (default: all bundled)")
     ap.add_argument("--limits", default="care-o-bot-3,steering/5")
     ap.add_argument("--budget-ms", type=float, default=None)
+    ap.add_argument("--control-rate", type=float, default=None, help="Hz (default: the preset's)")
     ap.add_argument("--mpc", nargs="*", default=[], help="extra MPC settings key=JSON")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
@@ -162,12 +170,18 @@ def main(argv: list[str] | None = None) -> int:
     extra = parse_kv(args.mpc)
     if args.budget_ms is not None:
         extra["budget_ms"] = args.budget_ms
-    plats = {k: v for k, v in platforms().items() if k in args.limits.split(",")}
+    try:
+        every = platforms(args.control_rate)
+    except InputError as exc:  # e.g. a non-positive --control-rate
+        print(f"error: --control-rate: {exc}", file=sys.stderr)
+        return 2
+    plats = {k: v for k, v in every.items() if k in args.limits.split(",")}
     scens = scenarios()
     if args.scenarios:
         keep = set(args.scenarios.split(","))
         scens = [s for s in scens if s.name in keep]
-    print(f"load: {os.getloadavg()}; MPC settings over the defaults: {extra}")
+    rate = next(iter(plats.values())).control_rate if plats else float("nan")
+    print(f"load: {os.getloadavg()}; {rate:g} Hz; MPC settings over the defaults: {extra}")
     out: dict[str, Any] = {}
     for pname, p in plats.items():
         if "default" in secs:

@@ -53,3 +53,10 @@ def test_results_table() -> None:
     r = run_script("results_table.py", "--quick", "--controllers", "pid,greedy")
     assert r.returncode == 0, r.stderr
     assert "| scenario | pid | greedy |" in r.stdout and "90-degree step" in r.stdout
+
+
+def test_check_mpc_goals_rejects_a_bad_control_rate_in_one_line() -> None:
+    r = run_script("check_mpc_goals.py", "--sections", "default", "--control-rate", "0")
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "control_rate" in r.stderr, r.stderr
+    assert "##" not in r.stdout  # nothing was simulated
