@@ -327,7 +327,7 @@ class OCP:
             u0 = -u0
         # The path: wheel angles along the great circle, sampled in s and unwrapped (mod pi).
         path_u = slerp(u0, target, np.linspace(0.0, 1.0, _TURN_SAMPLES))
-        ax, ay = axis_velocities(p, path_u / scale)
+        ax, ay = _axis_dir(p, path_u)
         raw = np.arctan2(ay, ax)
         path = np.unwrap(raw, period=np.pi, axis=0)
         path += nearest_branch(raw[0], np.hypot(ax[0], ay[0]), steer0) - path[0]
@@ -353,9 +353,9 @@ class OCP:
         best = int(np.argmax(ok)) if ok.any() else len(T) - 1
         s, near = s_all[best], steer_all[best]
         u = slerp(u0, target, s)
-        ax, ay = axis_velocities(p, u / scale)
+        ax, ay = _axis_dir(p, u)
         steer = nearest_branch(np.arctan2(ay, ax), np.hypot(ax, ay), near)
-        factor = ax * np.cos(steer) + ay * np.sin(steer) + (u[:, 2] / p.d_max)[:, None] * p.offsets
+        factor = _speed_factor(p, u, steer)
         want = np.maximum(np.sum(u * c, axis=1), 0.0)
         rise = 0.5 * lim.drive_accel * dt / np.maximum(np.max(np.abs(factor), axis=1), 1e-9)
         rho = np.zeros(n)
@@ -678,8 +678,8 @@ class OCP:
 
 # ---------------------------------------------------------------------- numpy helpers
 def _axis_dir(platform: Platform, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    tw = np.array([u[0], u[1], u[2] / platform.d_max])
-    return axis_velocities(platform, tw)
+    """Axis velocities (ax, ay) of the scaled-twist direction(s) ``u``, shape (3,) or (m, 3)."""
+    return axis_velocities(platform, u / np.array([1.0, 1.0, platform.d_max]))
 
 
 def _unbranched(platform: Platform, u: np.ndarray) -> np.ndarray:
@@ -693,8 +693,9 @@ def _branch_nearest(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.
 
 
 def _speed_factor(platform: Platform, u: np.ndarray, steer: np.ndarray) -> np.ndarray:
+    """Each wheel's speed per unit rho along ``u`` at angles ``steer`` (one row or rows)."""
     ax, ay = _axis_dir(platform, u)
-    return ax * np.cos(steer) + ay * np.sin(steer) + u[2] / platform.d_max * platform.offsets
+    return ax * np.cos(steer) + ay * np.sin(steer) + u[..., 2:3] / platform.d_max * platform.offsets
 
 
 def _direction_of_wheels(platform: Platform, steer: np.ndarray) -> np.ndarray:
