@@ -131,8 +131,15 @@ def _scenario(args: argparse.Namespace) -> Any:
     return load_scenario(args.scenario, topic=args.topic, cmd_timeout=args.cmd_timeout)
 
 
+#: What ``sim`` and ``plan`` write, by the name's suffix.
+_RUN_SUFFIXES = (".npz", ".mcap")
+
+
 def _check_out(path: Path | None) -> None:
-    """An .mcap output needs the ros extra: say so before a long run, not after it."""
+    """A run file's name says its format, and an .mcap output needs the ros extra: say what
+    is wrong before a long run, not after it."""
+    if path is not None and path.suffix.lower() not in _RUN_SUFFIXES:
+        raise InputError(f"--out: {path}: a run file is .npz, or .mcap for a ROS 2 bag")
     if path is not None and path.suffix.lower() == ".mcap":
         from icmplan.bag import require_ros
 

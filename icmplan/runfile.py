@@ -295,7 +295,10 @@ def load_run(path: str | Path) -> Run:
         npz = np.load(p, allow_pickle=False)
     except FileNotFoundError:
         raise InputError(f"{p}: no such run file") from None
-    except (OSError, ValueError) as exc:
+    except ValueError as exc:  # numpy's guess for bytes it does not know is a pickle
+        why = "not an NPZ archive" if "pickle" in str(exc) else str(exc)
+        raise InputError(f"{p}: not a run file ({why})") from None
+    except OSError as exc:
         raise InputError(f"{p}: not a run file ({exc})") from None
     if not hasattr(npz, "files"):  # a .npy file: one bare array
         raise InputError(f"{p}: not a run file (a bare array, not an NPZ archive)")

@@ -685,6 +685,25 @@ def test_item8_a_npy_file_as_reference(tmp_path: Path, capsys: Any) -> None:
     assert "not a run file" in err
 
 
+def test_item8_a_text_file_as_reference(tmp_path: Path, capsys: Any) -> None:
+    """Bytes numpy does not know: it guesses a pickle; the error says what the file is not."""
+    ref = write(tmp_path / "plan.npz", "not an archive\n")
+    scen = write(tmp_path / "s.toml", SHORT)
+    code, err = cli(capsys, "sim", scen, "--reference", ref)
+    one_line_error(code, err)
+    assert "not a run file (not an NPZ archive)" in err and "pickle" not in err
+
+
+def test_item8_an_output_name_without_a_run_file_suffix(tmp_path: Path, capsys: Any) -> None:
+    """``--out x.txt`` once wrote an NPZ under that name; now it is refused before the run."""
+    scen = write(tmp_path / "s.toml", SHORT)
+    for cmd in ("sim", "plan"):
+        out = tmp_path / f"{cmd}.txt"
+        code, err = cli(capsys, cmd, scen, "--out", out)
+        one_line_error(code, err)
+        assert ".npz, or .mcap" in err and not out.exists()
+
+
 def test_item8_coincident_contact_points(tmp_path: Path, capsys: Any) -> None:
     """Axes 44 mm apart, offsets 22 mm, initial angles ±pi/2: LinAlgError from pid.reset."""
     p = Platform(
