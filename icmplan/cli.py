@@ -411,9 +411,16 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         figure_paths = [args.figures / f"plan_{n}.png" for n in ("path", "steering", "drive")]
         for path in figure_paths:
             check_writable(path)
+    cache = None if args.cache is None else _cache_dir(args.cache)
+    if cache is not None:  # asked for: a cache that cannot be written would only be slow
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--cache: cannot create {cache} ({exc.strerror})") from None
+        if not os.access(cache, os.W_OK):
+            raise InputError(f"--cache: {cache} is not writable")
     progress = Progress(f"plan {scenario.name}", delay=0.0)
     try:
-        cache = None if args.cache is None else _cache_dir(args.cache)
         result = plan(platform, scenario, progress=progress, cache=cache)
     finally:
         progress.close()

@@ -704,6 +704,16 @@ def test_item8_an_output_name_without_a_run_file_suffix(tmp_path: Path, capsys: 
         assert ".npz, or .mcap" in err and not out.exists()
 
 
+def test_item8_a_cache_directory_that_cannot_be_made(tmp_path: Path, capsys: Any) -> None:
+    """An explicit ``--cache`` that cannot be written is refused before the plan (it was
+    skipped silently: every run then built its solvers again)."""
+    blocker = write(tmp_path / "file", "")
+    scen = write(tmp_path / "s.toml", SHORT)
+    code, err = cli(capsys, "plan", scen, "--cache", blocker / "sub")
+    one_line_error(code, err)
+    assert "--cache: cannot create" in err
+
+
 def test_item8_coincident_contact_points(tmp_path: Path, capsys: Any) -> None:
     """Axes 44 mm apart, offsets 22 mm, initial angles ±pi/2: LinAlgError from pid.reset."""
     p = Platform(
