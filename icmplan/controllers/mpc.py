@@ -154,6 +154,9 @@ _NEAR_TOL = 1e-3
 #: followed the barrier, rare since). Their first node is used when it is coordinated
 #: (within _PROJECT_TOL) and within the limits.
 _ITERATES = (SolveStatus.TIME_LIMIT, SolveStatus.STALLED)
+#: Return statuses of a solve whose options the solver refused only when it ran (IPOPT
+#: checks an option's value, e.g. ``linear_solver``, when it starts).
+_REJECTED_OPTIONS = ("Invalid_Option",)
 #: A command changing faster than this many times the drive acceleration (scaled twist, m/s²)
 #: is a jump: ``predict="extrapolate"`` holds it.
 _JUMP = 2.0
@@ -274,7 +277,8 @@ class MPCController:
         except RuntimeError as exc:  # CasADi/IPOPT reject an option (one line for the user)
             lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
             raise setting_error(
-                f"the solver rejected its options: {lines[-1] if lines else exc}"
+                f"the solver rejected its options {self.config.options}: "
+                f"{lines[-1] if lines else exc}"
             ) from None
         self.preview_steps = self.config.horizon if self.config.preview else 0
         try:
@@ -309,10 +313,17 @@ class MPCController:
     def _warm_up(self) -> None:
         """A soft and a hard solve at rest, discarded: the solver's first call allocates its
         workspace (~15 ms at N = 20, more than the budget), which a controller pays before its
-        loop."""
+        loop. An option value the solver refuses only when it runs (IPOPT's
+        ``Invalid_Option``) is an :class:`InputError` here, not a run of fallbacks."""
         rest = WheelState.at_rest(self.platform)
         zero = np.zeros((self.config.horizon, 3))
-        self.ocp.solve(rest, zero, soft=True)
+        res = self.ocp.solve(rest, zero, soft=True)
+        if res.status in _REJECTED_OPTIONS:  # else every step would fall back, silently
+            opts = self.config.options
+            hint = (
+                " (this CasADi build's IPOPT has MUMPS, not HSL)" if "linear_solver" in opts else ""
+            )
+            raise setting_error(f"the solver rejected its options {opts}: {res.status}{hint}")
         self.ocp.solve(rest, zero, soft=False)
         for ocp in (self._long, self._cold):
             if ocp is not None:
