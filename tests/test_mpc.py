@@ -242,7 +242,7 @@ def test_settings_reuse_the_ocps_weights_and_reject_bad_values(cob: Platform) ->
     with pytest.raises(InputError, match="rejected its options"):
         MPCController(cob, MPCSettings(horizon=3, options={"no_such_ipopt_option": 1}))
     # A value IPOPT refuses only when it starts: an error, not a run of PID fallbacks.
-    with pytest.raises(InputError, match=r"rejected its options \{'linear_solver'.*not HSL"):
+    with pytest.raises(InputError, match=r"refused an option.*not HSL.*'linear_solver'"):
         MPCController(cob, MPCSettings(horizon=3, options={"linear_solver": "ma57"}))
     assert not MPCSettings().preview  # SPEC §6: no look into the future by default
     spec = MPCSettings().ocp_spec(cob, 0.0185)

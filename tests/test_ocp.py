@@ -12,6 +12,7 @@ import pytest
 from conftest import random_platform
 
 from icmplan import Platform, estimate_twist, wheel_setpoints
+from icmplan.errors import InputError
 from icmplan.kinematics import twist_to_icm
 from icmplan.ocp import (
     OCP,
@@ -96,6 +97,14 @@ def test_translation_step_gives_the_bang_bang_steering_profile(cob: Platform) ->
     arrive = int(np.argmax(np.abs(s - math.pi / 2) < 0.01))
     assert arrive * dt <= 1.2 * t_opt
     assert np.max(s) < math.pi / 2 + 0.05  # the damping keeps the overshoot small
+
+
+def test_an_option_ipopt_refuses_as_it_starts_is_an_input_error(cob: Platform) -> None:
+    """IPOPT checks ``linear_solver`` only when it starts and returns Invalid_Option from every
+    solve: an error naming the cause, not a failed solve."""
+    ocp = OCP(OCPSpec(cob, horizon=3, options={"linear_solver": "ma57"}))
+    with pytest.raises(InputError, match=r"refused an option.*Invalid_Option.*not HSL"):
+        ocp.solve(WheelState.at_rest(cob), np.zeros((3, 3)))
 
 
 def test_held_barrier_gives_a_feasible_near_optimum_inside_the_bounds(cob: Platform) -> None:

@@ -192,6 +192,13 @@ def test_translate_and_turn_is_faster_than_the_baseline() -> None:
     assert res.solves >= 2 and res.iterations > 0 and res.solve_time > 0
 
 
+def test_an_option_ipopt_refuses_is_an_error_not_the_baseline() -> None:
+    """``linear_solver`` ma57 (not in this IPOPT): every solve returned Invalid_Option, which
+    the search read as infeasible probes, and the baseline came back as "optimal"."""
+    with pytest.raises(InputError, match=r"planner: the solver refused.*'linear_solver'"):
+        plan_poses(COB, task((0.1, 0.0, 0.3)), initial_steer=0.0, options={"linear_solver": "ma57"})
+
+
 def test_free_initial_angles_are_chosen_and_recorded() -> None:
     # Sideways: with the angles free the wheels start at ±pi/2, no turning phase at all.
     t = task((0.0, 0.3, 0.0))

@@ -154,9 +154,6 @@ _NEAR_TOL = 1e-3
 #: followed the barrier, rare since). Their first node is used when it is coordinated
 #: (within _PROJECT_TOL) and within the limits.
 _ITERATES = (SolveStatus.TIME_LIMIT, SolveStatus.STALLED)
-#: Return statuses of a solve whose options the solver refused only when it ran (IPOPT
-#: checks an option's value, e.g. ``linear_solver``, when it starts).
-_REJECTED_OPTIONS = ("Invalid_Option",)
 #: A command changing faster than this many times the drive acceleration (scaled twist, m/s²)
 #: is a jump: ``predict="extrapolate"`` holds it.
 _JUMP = 2.0
@@ -317,13 +314,10 @@ class MPCController:
         ``Invalid_Option``) is an :class:`InputError` here, not a run of fallbacks."""
         rest = WheelState.at_rest(self.platform)
         zero = np.zeros((self.config.horizon, 3))
-        res = self.ocp.solve(rest, zero, soft=True)
-        if res.status in _REJECTED_OPTIONS:  # else every step would fall back, silently
-            opts = self.config.options
-            hint = (
-                " (this CasADi build's IPOPT has MUMPS, not HSL)" if "linear_solver" in opts else ""
-            )
-            raise setting_error(f"the solver rejected its options {opts}: {res.status}{hint}")
+        try:  # an option refused here would make every step a fallback, silently
+            self.ocp.solve(rest, zero, soft=True)
+        except InputError as exc:
+            raise setting_error(f"{exc}; options given: {self.config.options}") from None
         self.ocp.solve(rest, zero, soft=False)
         for ocp in (self._long, self._cold):
             if ocp is not None:

@@ -81,6 +81,7 @@ from icmplan.ocp.spec import (
     Solver,
     Terminal,
     Weights,
+    check_options_taken,
     ipopt_receding,
 )
 
@@ -98,5 +99,6 @@ __all__ = [
     "Solver",
     "Terminal",
     "Weights",
+    "check_options_taken",
     "ipopt_receding",
 ]

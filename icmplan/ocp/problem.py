@@ -21,7 +21,7 @@ from icmplan.kinematics import (
 )
 from icmplan.ocp.build import SOLVE_LOCK, Symbolic, build_nlp, make_solver
 from icmplan.ocp.layout import NLP, Guess, OCPResult, SolveStatus, StageDims, make_layout
-from icmplan.ocp.spec import RTI_TOL, OCPSpec
+from icmplan.ocp.spec import RTI_TOL, OCPSpec, check_options_taken
 from icmplan.platform import Platform
 from icmplan.state import WheelState
 
@@ -532,7 +532,9 @@ class OCP:
         (``OCPSpec.slip_penalty``) for a state whose wheels may agree on no ICM.
         ``rti_steps`` overrides ``OCPSpec.rti_steps`` for this solve. ``steer_accel`` is the
         wheels' current steering acceleration (W,), rad/s² (default 0; the jerk rows start
-        from it). The time budget is the caller's: it measures ``solve_ms``.
+        from it). The time budget is the caller's: it measures ``solve_ms``. An option value
+        the solver refused as it started is an :class:`~icmplan.errors.InputError`
+        (:func:`~icmplan.ocp.spec.check_options_taken`), not a failed solve.
         """
         if self.solver is None:
             raise RuntimeError("OCP built with solver=False: attach() a solver first")
@@ -554,6 +556,7 @@ class OCP:
                 stats = self._buf.stats()
                 ok = bool(stats.get("success", False))
                 status = str(stats.get("return_status", "unknown"))
+                check_options_taken(status, self.spec.options)
                 if not self.spec.rti:
                     break
                 ok, status = self._rti_accept()

@@ -22,6 +22,7 @@ __all__ = [
     "Solver",
     "Terminal",
     "Weights",
+    "check_options_taken",
     "ipopt_receding",
 ]
 
@@ -170,6 +171,19 @@ RTI_DEFAULTS: Mapping[str, Any] = MappingProxyType({"max_iter": 1})
 #: of the setpoint sent below 1e-6 m/s; the limits are simple bounds or linear rows, which the
 #: QP meets exactly.
 RTI_TOL = 1e-7
+
+
+def check_options_taken(status: str, options: Mapping[str, Any]) -> None:
+    """Raise :class:`~icmplan.errors.InputError` when a solve's return ``status`` says the
+    solver refused one of ``options`` as it started: IPOPT checks some values (a
+    ``linear_solver`` this build lacks) only then, and returns ``Invalid_Option`` from every
+    solve, which would otherwise read as one failed solve after another."""
+    if status != "Invalid_Option":
+        return
+    from icmplan.errors import InputError
+
+    hint = ": this CasADi build's IPOPT has MUMPS, not HSL's" if "linear_solver" in options else ""
+    raise InputError(f"the solver refused an option's value as it started ({status}){hint}")
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,17 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from icmplan.ocp import IPOPT_DEFAULTS, NLP, OCP, SOLVE_LOCK, OCPLayout, OCPSpec, Weights
+from icmplan.errors import InputError
+from icmplan.ocp import (
+    IPOPT_DEFAULTS,
+    NLP,
+    OCP,
+    SOLVE_LOCK,
+    OCPLayout,
+    OCPSpec,
+    Weights,
+    check_options_taken,
+)
 from icmplan.planner.cache import SolverCache
 from icmplan.platform import Platform
 from icmplan.scenario import PoseTask
@@ -207,6 +217,7 @@ class PoseNLP:
         self.n_targets = len(task.via) + 1
         self.s_given = np.zeros(platform.n_wheels)
         ipopt = {**IPOPT_DEFAULTS, **_PLAN_IPOPT, **options}
+        self.options = dict(options)  # the caller's, named when IPOPT refuses one (solve)
         key = SolverCache.key(
             "pose",
             {
@@ -414,6 +425,10 @@ class PoseNLP:
             )
             st = self.solver.stats()
         elapsed = time.perf_counter() - t0
+        try:
+            check_options_taken(str(st.get("return_status", "")), self.options)
+        except InputError as exc:
+            raise InputError(f"planner: {exc}; options given: {self.options}") from None
         z = np.asarray(sol["x"]).ravel()
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(z)))
         return ok, str(st.get("return_status", "unknown")), z, int(st.get("iter_count", 0)), elapsed
