@@ -199,6 +199,17 @@ def test_an_option_ipopt_refuses_is_an_error_not_the_baseline() -> None:
         plan_poses(COB, task((0.1, 0.0, 0.3)), initial_steer=0.0, options={"linear_solver": "ma57"})
 
 
+def test_a_probe_that_did_not_converge_is_not_called_a_proof() -> None:
+    """Bisection counts an N whose solve twice did not converge as infeasible; the message
+    says so instead of "one step less found infeasible"."""
+    res = plan_poses(
+        COB, task((0.1, 0.0, 0.3)), initial_steer=0.0, options={"max_iter": 1}, free_time=False
+    )
+    assert res.success and res.info["source"] == "baseline"
+    assert "did not converge (not proven infeasible)" in res.message
+    assert "found infeasible" not in res.message
+
+
 def test_free_initial_angles_are_chosen_and_recorded() -> None:
     # Sideways: with the angles free the wheels start at ±pi/2, no turning phase at all.
     t = task((0.0, 0.3, 0.0))

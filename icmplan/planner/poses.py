@@ -665,7 +665,15 @@ def _pose_result(
         "goal": prob.targets[-1].tolist(),
     }
     run = Run(**{**run.arrays(), "meta": {**run.meta, "plan": plan_meta}})  # type: ignore[arg-type]
-    proven = "; one step less found infeasible" if search.lo == steps - 1 and log else ""
+    proven = ""
+    if search.lo == steps - 1:
+        # Bisection's verdicts on one step less: converged with a miss (infeasible), or twice
+        # not converged, which it counts as infeasible but does not prove.
+        less = [e.get("verdict", "") for e in log if e.get("steps") == steps - 1]
+        if "infeasible" in less:
+            proven = "; one step less found infeasible"
+        elif less:
+            proven = "; one step less: the solver did not converge (not proven infeasible)"
     if source == "baseline":
         msg = f"the baseline ({base.duration:.3f} s, {steps} steps) is the plan{proven}"
     else:
