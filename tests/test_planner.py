@@ -369,7 +369,8 @@ def test_sim_reference_starts_at_the_plans_start_pose(
     # The first step moves a few mm at most: the executed path starts at the plan's start ...
     assert np.hypot(*(run.pose[0, :2] - np.asarray(t.start[:2]))) < 0.01
     # ... and ends near the plan's end, in the same (world) frame (from the origin it would end
-    # 2.4 m away; the tolerance leaves room for the MPC's fallback steps on a busy machine).
+    # 2.4 m away). Not at it: the plan is not jerk-limited and the default MPC is, so it lags
+    # where the plan's acceleration jumps (p2p_translate 82 mm, p2p_park 129 mm; README).
     assert np.hypot(*(run.pose[-1, :2] - res.run.pose[-1, :2])) < 0.1
     assert abs(run.pose[-1, 2] - res.run.pose[-1, 2]) < 0.05
     line = [ln for ln in capsys.readouterr().out.splitlines() if "final pose vs plan" in ln]
