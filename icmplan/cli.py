@@ -138,9 +138,11 @@ _RUN_SUFFIXES = (".npz", ".mcap")
 def _check_out(path: Path | None) -> None:
     """A run file's name says its format, and an .mcap output needs the ros extra: say what
     is wrong before a long run, not after it."""
-    if path is not None and path.suffix.lower() not in _RUN_SUFFIXES:
+    if path is None:
+        return
+    if path.suffix.lower() not in _RUN_SUFFIXES:
         raise InputError(f"--out: {path}: a run file is .npz, or .mcap for a ROS 2 bag")
-    if path is not None and path.suffix.lower() == ".mcap":
+    if path.suffix.lower() == ".mcap":
         from icmplan.bag import require_ros
 
         require_ros("MCAP output")

@@ -415,6 +415,10 @@ def free_time_steps(
     return found is not None
 
 
+#: Start of bisection's verdict on an N whose solve did not converge twice (counted infeasible).
+_UNCONVERGED = "infeasible (solver did not converge"
+
+
 def bisect_steps(
     prob: PoseProblem,
     search: Search,
@@ -466,7 +470,7 @@ def bisect_steps(
             undecided[mid] = undecided.get(mid, 0) + 1
             closer = (mid + hi) // 2
             if undecided[mid] >= 2 or closer <= mid:
-                entry["verdict"] = "infeasible (solver did not converge twice)"
+                entry["verdict"] = f"{_UNCONVERGED} twice)"
                 lo = mid
             else:
                 entry["verdict"] = "undecided"
@@ -666,14 +670,16 @@ def _pose_result(
     }
     run = Run(**{**run.arrays(), "meta": {**run.meta, "plan": plan_meta}})  # type: ignore[arg-type]
     proven = ""
-    if search.lo == steps - 1:
-        # Bisection's verdicts on one step less: converged with a miss (infeasible), or twice
-        # not converged, which it counts as infeasible but does not prove.
-        less = [e.get("verdict", "") for e in log if e.get("steps") == steps - 1]
-        if "infeasible" in less:
-            proven = "; one step less found infeasible"
-        elif less:
-            proven = "; one step less: the solver did not converge (not proven infeasible)"
+    if search.lo == steps - 1 and log:
+        # One step less is infeasible by the lower bound, a converged miss or the free-time
+        # estimate, unless bisection only counted it so after two solves that did not converge.
+        less = {e.get("verdict", "") for e in log if e.get("steps") == steps - 1}
+        guessed = "infeasible" not in less and any(v.startswith(_UNCONVERGED) for v in less)
+        proven = (
+            "; one step less: the solver did not converge (not proven infeasible)"
+            if guessed
+            else "; one step less found infeasible"
+        )
     if source == "baseline":
         msg = f"the baseline ({base.duration:.3f} s, {steps} steps) is the plan{proven}"
     else:
