@@ -497,3 +497,21 @@ def test_a_collected_controller_waits_for_its_late_solve(
     del ctrl, sp
     gc.collect()
     assert not thread.is_alive()
+
+
+@pytest.mark.parametrize("acc", [0.0, 3.9, 4.0, 7.3, 40.0, -25.0])
+def test_room_to_brake_is_the_discrete_jerk_limited_overshoot(acc: float) -> None:
+    """``_overshoot``: how far a rate still moves while its acceleration falls to zero by
+    ``J·dt`` a period (the last remainder in one step), as a jerk-limited plan brakes; the
+    continuous ``a·|a|/(2J)`` is above it by about ``|a|·dt/2`` and rejected such plans at
+    the rate limit (exact following then lost p2p_park's plan at step 4)."""
+    from icmplan.controllers.mpc import _overshoot
+
+    jerk, dt = 400.0, 0.02
+    a, moved = abs(acc), 0.0
+    while a >= jerk * dt:  # brute force: one period at a time
+        a -= jerk * dt
+        moved += a * dt
+    got = float(_overshoot(np.array([acc]), jerk, dt)[0])
+    assert got == pytest.approx(math.copysign(moved, acc), abs=1e-12)
+    assert abs(got) <= acc * acc / (2 * jerk) + 1e-12

@@ -250,6 +250,17 @@ class _SolveThread:
             self._thread.join(_CLOSE_TIMEOUT_S)
 
 
+def _overshoot(acc: np.ndarray, jerk: float, dt: float) -> np.ndarray:
+    """How far a rate (or speed) still moves while its acceleration ``acc`` is brought to zero
+    at the jerk limit on the control grid: ``dt·Σ_{k=1..K} (|a| − k·J·dt)`` with ``K =
+    ⌊|a|/(J·dt)⌋`` (the acceleration falls by ``J·dt`` a period and the last remainder, less
+    than ``J·dt``, goes in one step), signed like ``acc``. Below the continuous
+    ``a·|a|/(2·J)`` by about ``|a|·dt/2``: a jerk-limited plan brakes exactly like this."""
+    mag = np.abs(acc)
+    k = np.floor(mag / (jerk * dt))
+    return np.sign(acc) * dt * (k * mag - jerk * dt * k * (k + 1) / 2.0)
+
+
 class MPCController:
     """Receding-horizon MPC with PID fallback (controller name ``mpc``).
 
@@ -896,8 +907,9 @@ class MPCController:
             v = np.vstack([state.speed, f.speed])
             b = (v[-1] - v[-2]) / dt
             v = v[-1]
-            if np.any(np.abs(r + a * np.abs(a) / (2 * lim.steer_jerk)) > lim.steer_rate) or (
-                np.any(np.abs(v + b * np.abs(b) / (2 * lim.drive_jerk)) > lim.drive_speed)
+            tol = 1.0 + _CHECK_RTOL
+            if np.any(np.abs(r + _overshoot(a, lim.steer_jerk, dt)) > lim.steer_rate * tol) or (
+                np.any(np.abs(v + _overshoot(b, lim.drive_jerk, dt)) > lim.drive_speed * tol)
             ):
                 return None
         direction = ahead * np.array([1.0, 1.0, self.platform.d_max])
