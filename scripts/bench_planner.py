@@ -1,10 +1,13 @@
 """Benchmark of the offline planner (icmplan.planner): prints numbers, asserts nothing.
 
 1. Pose to pose, every bundled ``[poses]`` task: the free-time method with an empty solver
-   cache and then warm (median of ``--repeats``), the same without IPOPT's scaling
-   (``PLAN_IPOPT_NO_SCALING``: tried, not the default) and bisection on the number of steps
-   (the method of earlier versions), all in the same run; the straight move against the
-   analytic bang-bang time.
+   cache and then warm (median of ``--repeats``), the same without jerk rows (``jerk=False``,
+   the plans of earlier versions), without IPOPT's scaling (``PLAN_IPOPT_NO_SCALING``: tried,
+   not the default) and bisection on the number of steps, all in the same run; the straight
+   move against the analytic minimum time (Ruckig's jerk-limited one; the bang-bang time
+   without jerk rows); and each default and jerk-free plan executed as ``icmplan sim TASK
+   --reference PLAN`` does (the default MPC with preview, Ruckig on, the 20 ms budget): how far
+   from the plan's end it stops.
 2. Command tracking: the plan against the closed-loop MPC (no smoothing on either) on
    ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
@@ -84,8 +87,8 @@ def load() -> str:
 
 def pose_section(p: Platform, quick: bool, repeats: int) -> None:
     """Every bundled pose task: today's free-time method (cold cache, then warm-cache runs:
-    median) against bisection (the method of earlier versions), and the straight move
-    against the analytic bang-bang time."""
+    median), without jerk rows and without scaling, against bisection; the straight move
+    against the analytic minimum time; the plans executed by the default MPC."""
     print("== pose to pose (minimum time): free time vs bisection")
     lim = p.limits
     cases: list[tuple[str, PoseTask, Any]] = []
@@ -98,16 +101,22 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
                 cases.append((path.stem, sc.poses, sc.initial_steer))
     with tempfile.TemporaryDirectory(prefix="icmplan_bench_cache_") as tmp:
         for label, task, steer in cases:
-            for setting, opts in (("default", None), ("no scaling", PLAN_IPOPT_NO_SCALING)):
+            plans = {}
+            for setting, opts, jerk in (
+                ("default", None, True),
+                ("no jerk rows", None, False),
+                ("no scaling", PLAN_IPOPT_NO_SCALING, True),
+            ):
                 runs = []
                 for i in range(1 + repeats):  # the first with an empty cache
                     t0, c0 = time.perf_counter(), time.process_time()
-                    res = plan_poses(p, task, initial_steer=steer, cache=tmp, options=opts)
+                    res = plan_poses(
+                        p, task, initial_steer=steer, cache=tmp, options=opts, jerk=jerk
+                    )
                     runs.append((time.perf_counter() - t0, time.process_time() - c0, res))
                     if i == 0:
                         _pose_line(f"{label} free time ({setting}), cold cache", res, *runs[0][:2])
-                if setting == "default":
-                    now = runs[-1][2]
+                plans[setting] = runs[-1][2]
                 if repeats:
                     res = runs[-1][2]
                     _pose_line(
@@ -116,7 +125,7 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
                         float(np.median([r[0] for r in runs[1:]])),
                         float(np.median([r[1] for r in runs[1:]])),
                     )
-            res = now
+            res = plans["default"]
             t0, c0 = time.perf_counter(), time.process_time()
             bis = plan_poses(p, task, initial_steer=steer, free_time=False)
             _pose_line(
@@ -124,15 +133,62 @@ def pose_section(p: Platform, quick: bool, repeats: int) -> None:
             )
             d = float(np.hypot(task.goal[0] - task.start[0], task.goal[1] - task.start[1]))
             if task.goal[2] == task.start[2] and not task.obstacles and not task.via:
+                t_j = jerk_time(d, lim.drive_speed, lim.drive_accel, lim.drive_jerk)
                 t_bb = bang_bang_time(d, lim.drive_speed, lim.drive_accel)
-                ft = [e for e in res.info.get("log", []) if e.get("free_time")]
-                est = ft[-1]["duration"] if ft else float("nan")
-                print(
-                    f"    analytic bang-bang {t_bb:.4f} s: plan {res.duration:.4f} s "
-                    f"({100 * (res.duration - t_bb) / t_bb:+.2f} %, on the 20 ms grid), "
-                    f"free-time optimum {est:.4f} s ({100 * (est - t_bb) / t_bb:+.3f} %)"
-                )
+                for what, t_ref, r in (
+                    ("jerk-limited (Ruckig)", t_j, res),
+                    ("bang-bang, against the plan without jerk rows", t_bb, plans["no jerk rows"]),
+                ):
+                    ft = [e for e in r.info.get("log", []) if e.get("free_time")]
+                    est = ft[-1]["duration"] if ft else float("nan")
+                    print(
+                        f"    analytic {what} {t_ref:.4f} s: plan {r.duration:.4f} s "
+                        f"({100 * (r.duration - t_ref) / t_ref:+.2f} %, on the 20 ms grid), "
+                        f"free-time optimum {est:.4f} s ({100 * (est - t_ref) / t_ref:+.3f} %)"
+                    )
+            for setting in ("default", "no jerk rows"):
+                _executed(p, f"{label} plan ({setting})", plans[setting])
     print(f"  peak RSS {peak_rss_mb():.0f} MB")
+
+
+def jerk_time(d: float, speed: float, accel: float, jerk: float) -> float:
+    """Ruckig's time-optimal rest-to-rest time over ``d`` within speed, accel and jerk."""
+    from ruckig import InputParameter, Ruckig, Trajectory
+
+    inp = InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [d]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [speed], [accel], [jerk]
+    traj = Trajectory(1)
+    Ruckig(1).calculate(inp, traj)
+    return float(traj.duration)
+
+
+def _executed(p: Platform, label: str, res: PlanResult) -> None:
+    """The plan run as ``icmplan sim TASK --reference PLAN`` runs it (the default MPC with the
+    plan previewed, Ruckig on, the default budget): how far from the plan's end it stops."""
+    from icmplan.planner import reference
+    from icmplan.smoothing import RuckigSmoother
+
+    if res.run is None:
+        return
+    ref = reference(res.run)
+    run = simulate(
+        p,
+        ref.commands,
+        make_controller("mpc", p, preview=True),
+        initial_steer=ref.initial_steer,
+        smoother=RuckigSmoother(p),
+        preview=ref.commands,
+    )
+    run = ref.place(run)
+    s = summarize(run)
+    gap = float(np.hypot(*(run.pose[-1, :2] - res.run.pose[-1, :2])))
+    dh = abs(float(run.pose[-1, 2] - res.run.pose[-1, 2]))
+    print(
+        f"    {label} executed by the default MPC: ends {gap * 1e3:.2f} mm / {dh * 1e3:.2f} mrad "
+        f"from the plan's end, tracking {s['tracking_rms']:.3g} m/s, violations "
+        f"{s['violations']}, fallback {100 * s['fallback_fraction']:.1f} %"
+    )
 
 
 def _pose_line(label: str, res: PlanResult, wall: float, cpu: float) -> None:

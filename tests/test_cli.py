@@ -146,7 +146,8 @@ def test_plan_pose_task_then_sim_with_the_plan_as_reference(tmp_path: Path) -> N
     assert r.returncode == 0, r.stderr
     summary = json.loads(js.read_text())
     assert summary["plan_success"] and summary["violations"] == 0
-    assert 2.1096 <= summary["plan_duration"] <= 2.1096 * 1.01  # analytic bang-bang time
+    # Ruckig's jerk-limited time, 2.2056 s; 2.200 s on the grid
+    assert abs(summary["plan_duration"] - 2.2056) <= 0.005 * 2.2056
     for name in ("plan_path.png", "plan_steering.png", "plan_drive.png"):
         assert (figs / name).is_file()
     out = tmp_path / "exec.npz"

@@ -24,12 +24,15 @@ from icmplan.planner import (
     bang_bang_steps,
     bang_bang_time,
     baseline,
+    check_plan,
     plan,
     plan_commands,
     plan_poses,
     reference,
     wheel_direction,
 )
+from icmplan.planner.check import plan_jerk
+from icmplan.planner.profiles import jerk_limited, ramp
 from icmplan.runfile import load_run, summarize
 from icmplan.scenario import Obstacle, PoseTask, Scenario, load_scenario
 
@@ -50,6 +53,28 @@ def task(
     return PoseTask(start, goal, via, obstacles, clearance)
 
 
+def jerk_time(d: float, speed: float, accel: float, jerk: float) -> float:
+    """Ruckig's time-optimal rest-to-rest time over ``d`` within speed, accel and jerk."""
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    inp = InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [d]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [speed], [accel], [jerk]
+    traj = Trajectory(1)
+    assert Ruckig(1).calculate(inp, traj) == Result.Working
+    return float(traj.duration)
+
+
+def peak_jerks(rate: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
+    """Steering and drive jerk by finite differences, from rest and back to rest."""
+    out = []
+    for r in (rate, speed):
+        z = np.zeros((1, r.shape[1]))
+        acc = np.diff(np.vstack([z, r]), axis=0) / DT
+        out.append(float(np.abs(np.diff(np.vstack([z, acc, z]), axis=0)).max()) / DT)
+    return out[0], out[1]
+
+
 def step_command(n: int, k_step: int, before: tuple, after: tuple) -> np.ndarray:
     """``before`` for rows < k_step (ramped up over 10 rows from rest), then ``after``."""
     cmd = np.zeros((n, 3))
@@ -59,11 +84,15 @@ def step_command(n: int, k_step: int, before: tuple, after: tuple) -> np.ndarray
     return cmd
 
 
-def assert_valid_pose_plan(res: PlanResult, t: PoseTask) -> None:
-    """The contract: goal within 1 mm / 1 mrad, at rest, zero violations, exact execution."""
+def assert_valid_pose_plan(res: PlanResult, t: PoseTask, jerk: bool = True) -> None:
+    """The contract: goal within 1 mm / 1 mrad, at rest, zero violations, exact execution,
+    and (``jerk``, the default plans) the jerk limits from rest to rest."""
     assert res.success, res.message
     run = res.run
     assert run is not None
+    if jerk:
+        js, jd = peak_jerks(run.steer_rate, run.wheel_speed)
+        assert js <= LIM.steer_jerk * (1 + 1e-6) and jd <= LIM.drive_jerk * (1 + 1e-6)
     s = res.summary()
     assert s["violations"] == 0
     assert s["execution_error"] <= 1e-9
@@ -89,6 +118,8 @@ def assert_baseline_feasible(b: Baseline, t: PoseTask) -> None:
     assert np.abs(acc).max() <= LIM.steer_accel * (1 + 1e-9)
     assert np.abs(b.speed).max() <= LIM.drive_speed * (1 + 1e-9)
     assert np.abs(vacc).max() <= LIM.drive_accel * (1 + 1e-9)
+    js, jd = peak_jerks(rate, b.speed)
+    assert js <= LIM.steer_jerk * (1 + 1e-9) and jd <= LIM.drive_jerk * (1 + 1e-9)
     twist, slip = estimate_twist(COB, b.steer, b.speed)
     assert slip.max() < 1e-9
     np.testing.assert_allclose(twist, b.twist, atol=1e-9)
@@ -149,9 +180,34 @@ def test_baseline_is_feasible_and_reaches_the_goal(goal: tuple, steer0: float | 
 
 
 def test_baseline_of_a_pure_translation_is_the_bang_bang_profile() -> None:
-    b = baseline(COB, task((1.5, 0.0, 0.0)), 0.0)
+    b = baseline(COB, task((1.5, 0.0, 0.0)), 0.0, jerk=False)
     assert b.phases == (("drive", bang_bang_steps(1.5, LIM.drive_speed, LIM.drive_accel, DT)),)
     assert b.duration == pytest.approx(2.12)
+    # Jerk-limited (the default): the same profile averaged over accel/jerk = 0.096 s, i.e.
+    # 5 periods, 4 nodes longer; within a period of Ruckig's continuous optimum (2.2056 s).
+    bj = baseline(COB, task((1.5, 0.0, 0.0)), 0.0)
+    assert bj.phases == (("drive", b.n + 4),)
+    assert_baseline_feasible(bj, task((1.5, 0.0, 0.0)))
+    t = jerk_time(1.5, LIM.drive_speed, LIM.drive_accel, LIM.drive_jerk)
+    assert t == pytest.approx(2.2056, abs=1e-4)
+    assert abs(bj.duration - t) < DT
+
+
+@pytest.mark.parametrize("d", [1e-4, 0.01, 0.1, 0.479, 1.5, 4.0])
+def test_jerk_limited_ramp_keeps_distance_rate_accel_and_jerk(d: float) -> None:
+    v, a, j = LIM.drive_speed, LIM.drive_accel, LIM.drive_jerk
+    r = ramp(d, v, a, DT, jerk=j)
+    assert DT * r.sum() == pytest.approx(d, rel=1e-12)
+    assert r[-1] == 0.0 and np.abs(r).max() <= v * (1 + 1e-12)
+    acc = np.diff(np.concatenate([[0.0], r, [0.0]])) / DT
+    assert np.abs(acc).max() <= a * (1 + 1e-12)
+    assert np.abs(np.diff(acc)).max() / DT <= j
+    # Never faster than the continuous optimum by more than the grid can gain, and within a
+    # few periods of it (a moving average is the optimum where the acceleration saturates).
+    t = jerk_time(d, v, a, j)
+    assert t - 2 * DT <= len(r) * DT <= t + 6 * DT
+    # A profile that already keeps the jerk is left as it is.
+    np.testing.assert_array_equal(jerk_limited(r, j, DT), r)
 
 
 def test_baseline_detours_around_an_obstacle() -> None:
@@ -173,14 +229,34 @@ def test_baseline_meets_via_poses_at_rest() -> None:
 # --------------------------------------------------------------------------- pose to pose
 def test_short_translation_is_the_discrete_bang_bang_time() -> None:
     t = task((0.3, 0.0, 0.0))
-    res = plan_poses(COB, t, initial_steer=0.0)
-    assert_valid_pose_plan(res, t)
+    res = plan_poses(COB, t, initial_steer=0.0, jerk=False)
+    assert_valid_pose_plan(res, t, jerk=False)
     n = bang_bang_steps(0.3, LIM.drive_speed, LIM.drive_accel, DT)
     assert res.duration == pytest.approx(n * DT)
     # Not shorter than the continuous optimum by more than the output grid can gain.
     assert res.duration >= bang_bang_time(0.3, LIM.drive_speed, LIM.drive_accel) - DT
     assert res.run is not None
     np.testing.assert_allclose(res.run.pose[:, 1:], 0.0, atol=1e-9)
+
+
+def test_short_translation_is_jerk_limited_and_near_ruckigs_time() -> None:
+    """The default plan keeps the jerk limits (checked in assert_valid_pose_plan): longer
+    than the bang-bang plan, within a period or two of the continuous jerk-limited optimum."""
+    t = task((0.3, 0.0, 0.0))
+    res = plan_poses(COB, t, initial_steer=0.0)
+    assert_valid_pose_plan(res, t)
+    fast = plan_poses(COB, t, initial_steer=0.0, jerk=False)
+    assert fast.run is not None and res.run is not None
+    assert res.duration > fast.duration
+    tj = jerk_time(0.3, LIM.drive_speed, LIM.drive_accel, LIM.drive_jerk)
+    assert tj - DT <= res.duration <= tj + 2 * DT
+    # The plan without jerk rows jumps in acceleration; the check finds it with jerk=True.
+    assert peak_jerks(fast.run.steer_rate, fast.run.wheel_speed)[1] > 2 * LIM.drive_jerk
+    probs, vals = check_plan(COB, fast.run, task=t, jerk=True)
+    assert any("drive jerk" in p for p in probs)
+    assert vals["peak_drive_jerk"] == pytest.approx(plan_jerk(fast.run)[1])
+    probs, _ = check_plan(COB, res.run, task=t, jerk=True)
+    assert probs == []
 
 
 def test_translate_and_turn_is_faster_than_the_baseline() -> None:
@@ -213,15 +289,15 @@ def test_a_probe_that_did_not_converge_is_not_called_a_proof() -> None:
 def test_free_initial_angles_are_chosen_and_recorded() -> None:
     # Sideways: with the angles free the wheels start at ±pi/2, no turning phase at all.
     t = task((0.0, 0.3, 0.0))
-    res = plan_poses(COB, t, initial_steer=None)
-    assert_valid_pose_plan(res, t)
+    res = plan_poses(COB, t, initial_steer=None, jerk=False)
+    assert_valid_pose_plan(res, t, jerk=False)
     run = res.run
     assert run is not None and run.steer_init is not None
     np.testing.assert_allclose(np.cos(run.steer_init), 0.0, atol=1e-6)
     assert res.duration == pytest.approx(
         bang_bang_steps(0.3, LIM.drive_speed, LIM.drive_accel, DT) * DT
     )
-    fixed = plan_poses(COB, t, initial_steer=0.0)
+    fixed = plan_poses(COB, t, initial_steer=0.0, jerk=False)
     assert fixed.success and fixed.duration > res.duration
 
 
@@ -256,9 +332,16 @@ def test_free_time_is_no_longer_than_bisection() -> None:
     assert ft.solves < bi.solves
     assert ft.status is PlanStatus.OPTIMAL and ft.status == "optimal"
     # The free-time solution that became the plan ran at a step c·dt with c ≤ 1 (slowed onto
-    # the grid), and needed more than one period less.
-    (last,) = [e for e in ft.info["log"] if e.get("verdict") == "feasible"]
-    assert (last["steps"] - 1) / last["steps"] < last["step_factor"] <= 1.0
+    # the grid), and one step less needed c > 1. (Here 36 steps at c = 0.97: the jerk rows
+    # bound the jerk on the grid, c² times the solution's, so c < 35/36 does not mean that
+    # 35 steps do; the solve on 35 said c = 1.003, and bisection found 35 infeasible too.)
+    log = ft.info["log"]
+    (last,) = [e for e in log if e.get("verdict") == "feasible"]
+    assert last["step_factor"] <= 1.0
+    shorter = [e for e in log if e.get("free_time") and e["steps"] == last["steps"] - 1]
+    assert (last["steps"] - 1) / last["steps"] < last["step_factor"] or (
+        shorter and shorter[0]["step_factor"] > 1.0
+    )
 
 
 def test_a_second_run_loads_the_solvers_from_the_cache(tmp_path: Path) -> None:
@@ -284,9 +367,12 @@ def test_plan_cli_cache_option(tmp_path: Path) -> None:
     toml = tmp_path / "t.toml"
     toml.write_text("initial_steer = 0.0\n[poses]\nstart = [0, 0, 0]\ngoal = [0.2, 0, 0]\n")
     cache = tmp_path / "cache"
+    counts = []
     for _ in range(2):
         assert main(["plan", str(toml), "--cache", str(cache), "--json", str(tmp_path / "s")]) == 0
-    assert len(list(cache.glob("pose-*.casadi"))) == 1
+        counts.append(len(list(cache.glob("pose-*.casadi"))))
+    # the coarse solve (no jerk rows) and the solves on the grid; the second run adds none
+    assert counts[0] == counts[1] == 2
     assert json.loads((tmp_path / "s").read_text())["plan_success"]
 
 
@@ -348,6 +434,36 @@ def test_a_plan_file_is_a_reference_for_the_simulator(tmp_path: Path) -> None:
     assert run.n == res.run.n
 
 
+def test_the_default_mpc_executes_a_default_plan_exactly() -> None:
+    """Plan, then execute the plan as ``icmplan sim TASK --reference PLAN`` does: the MPC with
+    its defaults (jerk rows, preview of the plan) behind the Ruckig smoother. The plan keeps
+    the jerk limits, so the MPC follows it exactly: the same twist every step, the same end.
+    (A plan without jerk rows jumps in acceleration; the same MPC then ended 82-129 mm from
+    it.) The budget is unlimited so that a late solve on a busy machine cannot interfere."""
+    from icmplan.controllers import make_controller
+    from icmplan.sim import simulate
+    from icmplan.smoothing import RuckigSmoother
+
+    t = task((0.3, 0.2, 0.8))
+    res = plan_poses(COB, t, initial_steer=0.0)
+    assert_valid_pose_plan(res, t)
+    assert res.run is not None
+    ref = reference(res.run)
+    mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
+    run = simulate(
+        COB,
+        ref.commands,
+        mpc,
+        initial_steer=ref.initial_steer,
+        smoother=RuckigSmoother(COB),
+        preview=ref.commands,
+    )
+    run = ref.place(run)
+    assert np.all(run.mode == 0)
+    assert summarize(run)["tracking_rms"] < 1e-9
+    np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
+
+
 def test_sim_reference_starts_at_the_plans_start_pose(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -368,9 +484,9 @@ def test_sim_reference_starts_at_the_plans_start_pose(
     np.testing.assert_allclose(run.meta["start_pose"], t.start)
     # The first step moves a few mm at most: the executed path starts at the plan's start ...
     assert np.hypot(*(run.pose[0, :2] - np.asarray(t.start[:2]))) < 0.01
-    # ... and ends near the plan's end, in the same (world) frame (from the origin it would end
-    # 2.4 m away). Not at it: the plan is not jerk-limited and the default MPC is, so it lags
-    # where the plan's acceleration jumps (p2p_translate 82 mm, p2p_park 129 mm; README).
+    # ... and ends at the plan's end, in the same (world) frame (from the origin it would end
+    # 2.4 m away). Exactly so with an unlimited budget (the test above); here a solve that
+    # runs out of time on a busy machine may leave the plan for a few steps.
     assert np.hypot(*(run.pose[-1, :2] - res.run.pose[-1, :2])) < 0.1
     assert abs(run.pose[-1, 2] - res.run.pose[-1, 2]) < 0.05
     line = [ln for ln in capsys.readouterr().out.splitlines() if "final pose vs plan" in ln]
@@ -720,15 +836,22 @@ def test_plan_dispatches_on_the_scenario() -> None:
 
 # --------------------------------------------------------------------------- integration
 @pytest.mark.integration
-def test_p2p_translate_matches_the_analytic_bang_bang_time() -> None:
+def test_p2p_translate_matches_the_analytic_minimum_time() -> None:
+    """Jerk-limited (the default): within 0.5 % of Ruckig's continuous optimum, 2.2056 s (the
+    plan on the 20 ms grid is 2.200 s: finite differences can gain a little of a period).
+    Without jerk rows: within 1 % of the bang-bang time, 2.1096 s."""
     sc = load_scenario(ROOT / "problems/p2p_translate.toml")
     assert sc.poses is not None
     res = plan(COB, sc)
     assert_valid_pose_plan(res, sc.poses)
+    t = jerk_time(1.5, LIM.drive_speed, LIM.drive_accel, LIM.drive_jerk)
+    assert abs(res.duration - t) / t < 0.005
+    fast = plan(COB, sc, jerk=False)
+    assert_valid_pose_plan(fast, sc.poses, jerk=False)
     t = bang_bang_time(1.5, LIM.drive_speed, LIM.drive_accel)
     assert t == pytest.approx(2.1096, abs=1e-4)
-    assert res.duration >= t
-    assert (res.duration - t) / t < 0.01
+    assert fast.duration >= t
+    assert (fast.duration - t) / t < 0.01
 
 
 @pytest.mark.integration

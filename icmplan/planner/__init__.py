@@ -84,6 +84,7 @@ def plan(
     window: int | None = None,
     lookahead: int | None = None,
     max_duration: float | None = None,
+    jerk: bool = True,
     weights: Weights | None = None,
     options: Mapping[str, Any] | None = None,
     cache: SolverCache | str | Path | None = None,
@@ -91,8 +92,8 @@ def plan(
     """Plan a scenario offline: a ``[poses]`` task by :func:`plan_poses` (minimum time), a
     command profile by :func:`plan_commands` (tracked with the future known).
 
-    ``method``, ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to pose
-    tasks;
+    ``method``, ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` and
+    ``jerk`` (jerk-limited plans, the default) to pose tasks;
     ``progress(done, total)`` is called as solves finish; ``cache`` (a directory) keeps the
     built solvers (pose tasks and command tracking) on disk for the next run. Bad input raises
     :class:`~icmplan.errors.InputError`; a plan that cannot be found is a result with
@@ -106,6 +107,7 @@ def plan(
             scenario=scenario.name,
             progress=progress,
             max_duration=max_duration,
+            jerk=jerk,
             weights=weights,
             options=options,
             cache=cache,

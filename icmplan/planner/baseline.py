@@ -4,7 +4,9 @@ minimum-time plan from above and is its first warm start.
 Per leg (to each via pose, then the goal): turn the wheels at rest to the direction of travel,
 drive straight with the discrete bang-bang profile of the drive limits (around obstacles along
 a shortest polyline of a small visibility graph), turn the wheels at rest to tangential, rotate
-in place with the bang-bang profile; at rest at every via pose.
+in place with the bang-bang profile; at rest at every via pose. Every profile is jerk-limited
+(:func:`~icmplan.planner.profiles.jerk_limited`): the steering and drive jerk stay within the
+platform's limits, from rest and back to rest.
 """
 
 from __future__ import annotations
@@ -85,9 +87,10 @@ class Baseline:
 class _Builder:
     """Accumulates baseline nodes: every node satisfies the OCP's constraints exactly."""
 
-    def __init__(self, platform: Platform, steer0: np.ndarray, u0: np.ndarray) -> None:
+    def __init__(self, platform: Platform, steer0: np.ndarray, u0: np.ndarray, jerk: bool) -> None:
         self.p = platform
         self.dt = platform.dt
+        self.jerk = jerk
         self.s = steer0.astype(float).copy()
         self.u = u0 / np.linalg.norm(u0)
         self.steer: list[np.ndarray] = []
@@ -112,8 +115,8 @@ class _Builder:
         ``self.u`` to ``tgt`` along the great circle; None if some wheel cannot follow it.
 
         The path is timed in the travel of the fastest-turning wheel (so that no wheel turns
-        faster than it), by the bang-bang profile of the steering limits, slowed until every
-        wheel's finite-difference rate and acceleration are within them.
+        faster than it), by the jerk-limited bang-bang profile of the steering limits, slowed
+        until every wheel's finite-difference rate, acceleration and jerk are within them.
         """
         lim = self.p.limits
         m = 600
@@ -133,24 +136,33 @@ class _Builder:
         lam = np.concatenate([[0.0], np.cumsum(step)]) + 1e-12 * np.arange(m + 1)
         total = float(lam[-1])
         v, a = self.steer_rate * (1 - 1e-9), lim.steer_accel * (1 - 1e-9)
-        for _ in range(80):
-            n = max(2, bang_bang_steps(total, v, a, self.dt))
-            lam_k = np.minimum(np.cumsum(ramp(total, v, a, self.dt, n)) * self.dt, total)
+        j = lim.steer_jerk * (1 - 1e-9) if self.jerk else None
+        zero = np.zeros((1, w))
+        for _ in range(120):
+            n0 = max(2, bang_bang_steps(total, v, a, self.dt))
+            rates = ramp(total, v, a, self.dt, n0, jerk=j)
+            n = len(rates)
+            lam_k = np.minimum(np.cumsum(rates) * self.dt, total)
             lam_k[-1] = total
             sig_k = np.interp(lam_k, lam, sig)
             us = slerp(self.u, tgt, sig_k)
             ref = np.stack([np.interp(sig_k, sig, dense[:, i]) for i in range(w)], axis=1)
             ss = np.asarray(wheel_setpoints(self.p, icm_rows(np.ones(n), us), ref)[0], float)
             r = np.diff(np.vstack([self.s[None], ss]), axis=0) / self.dt
-            acc = np.diff(np.vstack([np.zeros((1, w)), r]), axis=0) / self.dt
+            acc = np.diff(np.vstack([zero, r]), axis=0) / self.dt
+            # jerk from rest and back to rest (the next phase starts at zero acceleration)
+            jk = np.diff(np.vstack([zero, acc, zero]), axis=0) / self.dt
             r_ok = np.abs(r).max() <= self.steer_rate * (1 - 1e-10)
             a_ok = np.abs(acc).max() <= lim.steer_accel * (1 - 1e-10)
-            if r_ok and a_ok and np.abs(r[-1]).max() < 1e-12:
+            j_ok = not self.jerk or np.abs(jk).max() <= lim.steer_jerk * (1 - 1e-10)
+            if r_ok and a_ok and j_ok and np.abs(r[-1]).max() < 1e-12:
                 return ss, us
             if not a_ok:
                 a *= 0.85
             if not r_ok:
                 v *= 0.95
+            if not j_ok and j is not None:
+                j *= 0.85
         return None
 
     def steer_to(self, target: np.ndarray) -> None:
@@ -200,7 +212,7 @@ class _Builder:
 
     def move(self, amount: float, kind: str) -> None:
         """Drive (``u`` a translation, amount in m) or rotate (``u`` = ±z, amount in rad) with
-        the bang-bang profile of rho; the wheels stay put."""
+        the jerk-limited bang-bang profile of rho; the wheels stay put."""
         if abs(amount) < 1e-12:
             return
         lim = self.p.limits
@@ -217,7 +229,8 @@ class _Builder:
             if lim.max_rotation is not None:
                 speed = min(speed, lim.max_rotation * self.p.d_max)
             dist = amount * self.p.d_max / self.u[2]
-        rates = ramp(dist, speed * (1 - 1e-9), accel * (1 - 1e-9), self.dt)
+        jerk = lim.drive_jerk / fmax * (1 - 1e-9) if self.jerk else None
+        rates = ramp(dist, speed * (1 - 1e-9), accel * (1 - 1e-9), self.dt, jerk=jerk)
         for rho in rates:
             self._push(self.s, float(rho), self.u)
         self.phases.append((kind, len(rates)))
@@ -338,7 +351,9 @@ def initial_direction(
     return s0, u
 
 
-def baseline(platform: Platform, task: PoseTask, initial_steer: Any = None) -> Baseline:
+def baseline(
+    platform: Platform, task: PoseTask, initial_steer: Any = None, *, jerk: bool = True
+) -> Baseline:
     """The simple feasible motion for ``task``: per leg (to each via pose, then the goal) turn
     the wheels at rest to the direction of travel, drive each segment of the shortest clear
     polyline with the bang-bang drive profile (turning the wheels at rest between segments),
@@ -348,7 +363,9 @@ def baseline(platform: Platform, task: PoseTask, initial_steer: Any = None) -> B
     agree on one ICM throughout (as the OCP requires); they are timed by a bang-bang profile of
     the path parameter, slowed until every wheel's finite-difference rate and acceleration are
     within the limits. Every node satisfies the OCP's constraints; the duration is the sum of the
-    phases' discrete bang-bang times.
+    phases' discrete bang-bang times. With ``jerk`` (the default) every profile is also
+    jerk-limited, from rest to rest; without, the motion is shorter but its accelerations jump
+    (the planner's first guess for its coarse solve, which has no jerk rows).
 
     Raises
     ------
@@ -384,7 +401,7 @@ def baseline(platform: Platform, task: PoseTask, initial_steer: Any = None) -> B
     if s0 is None or u0 is None:
         u0 = first
         s0, _ = wheels_for(platform, u0, np.zeros(platform.n_wheels))
-    b = _Builder(platform, s0, u0)
+    b = _Builder(platform, s0, u0, jerk)
     heading = float(start[2])
     via_nodes: list[int] = []
     for line, tgt in zip(legs, targets, strict=True):

@@ -12,7 +12,7 @@ from icmplan.platform import Platform
 from icmplan.runfile import Run, summarize
 from icmplan.scenario import PoseTask
 
-__all__ = ["EXEC_TOL", "GOAL_TOL_HEADING", "GOAL_TOL_XY", "REST_TOL", "check_plan"]
+__all__ = ["EXEC_TOL", "GOAL_TOL_HEADING", "GOAL_TOL_XY", "REST_TOL", "check_plan", "plan_jerk"]
 
 #: The goal is reached when the final pose is within these of it: m and rad.
 GOAL_TOL_XY = 1e-3
@@ -30,11 +30,14 @@ def check_plan(
     task: PoseTask | None = None,
     via_nodes: Sequence[int] = (),
     execution_error: float = 0.0,
+    jerk: bool = False,
 ) -> tuple[list[str], dict[str, Any]]:
     """Independent check of a planned run; returns (problems, measured values).
 
     Always: finite arrays, zero limit violations (:func:`summarize`), the drive-motor limit
-    with the compensation term, exact execution by the wheel modules. Pose tasks also: the final
+    with the compensation term, exact execution by the wheel modules. With ``jerk`` (pose
+    plans), the steering and drive jerk within the platform's jerk limits (finite differences
+    of the rows, from rest and back to rest after the last row). Pose tasks also: the final
     pose within 1 mm and 1 mrad of the goal (heading modulo 2·pi), at rest in the last row,
     the via poses at ``via_nodes``, every node's position ``clearance`` from each obstacle.
     """
@@ -51,6 +54,13 @@ def check_plan(
     motor = np.abs(run.wheel_speed + platform.radii * platform.comp_factors * run.steer_rate)
     if motor.size and motor.max() > lim.drive_speed * (1 + 1e-6):
         problems.append(f"drive motor limit exceeded ({motor.max():.4g} m/s)")
+    if jerk and run.n:
+        vals["peak_steer_jerk"], vals["peak_drive_jerk"] = peaks = plan_jerk(run)
+        for peak, bound, what in zip(
+            peaks, (lim.steer_jerk, lim.drive_jerk), ("steering", "drive"), strict=True
+        ):
+            if peak > bound * (1 + 1e-6):
+                problems.append(f"{what} jerk {peak:.4g} above the limit {bound:g}")
     if execution_error > EXEC_TOL:
         problems.append(f"wheel modules do not execute the plan exactly ({execution_error:.3g})")
     if task is not None and run.n:
@@ -91,3 +101,15 @@ def check_plan(
                     f"comes within {dmin:.4g} m of an obstacle (clearance {task.clearance:g} m)"
                 )
     return problems, vals
+
+
+def plan_jerk(run: Run) -> tuple[float, float]:
+    """Peak steering jerk (rad/s³) and drive jerk (m/s³) of a run that starts and ends at
+    rest: second differences of its steering rates and wheel speeds over ``dt²``, with zero
+    rate and acceleration before the first row and zero acceleration after the last."""
+    out = []
+    for rate in (run.steer_rate, run.wheel_speed):
+        zero = np.zeros((1, rate.shape[1]))
+        acc = np.diff(np.vstack([zero, rate]), axis=0) / run.dt
+        out.append(float(np.abs(np.diff(np.vstack([zero, acc, zero]), axis=0)).max()) / run.dt)
+    return out[0], out[1]

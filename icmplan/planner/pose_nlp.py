@@ -1,6 +1,6 @@
 """The pose-to-pose NLP: the OCP of :mod:`icmplan.ocp` over ``n`` nodes, taken over through its
-NLP and extended with the world pose per node, obstacles, elastic pose targets and free start
-angles; and the retiming of a trajectory to another number of nodes (a warm start).
+NLP and extended with the world pose per node, obstacles, elastic pose targets, free start
+angles and jerk rows; and the retiming of a trajectory to another number of nodes (a warm start).
 
 The pose is integrated from the planned twist with the SE(2) exponential of a twist held over
 one period: the same formula as :func:`~icmplan.kinematics.integrate_poses` (``sin(a)/a`` and
@@ -123,6 +123,29 @@ def _pose_rows(x: Any, lay: OCPLayout, q: Any, start: Any, d_max: float, dt: flo
     )
 
 
+def _jerk_rows(x: Any, lay: OCPLayout, platform: Platform) -> Any:
+    """Steering and drive jerk rows, within ±1: ``(a_k − a_{k−1})/(dt·J)`` per node and wheel
+    of the OCP's variables ``x``, from rest before node 0 (``a_{−1} = 0``) and to rest after
+    the last node (``a_n = 0``: the plan is held at rest after it). Linear rows.
+
+    With free time, ``x`` holds the physical values at step ``c·dt``; the rows use ``dt``, not
+    ``c·dt``: on the control grid (``c ≤ 1``: normalised accelerations × c², one period
+    ``dt``) the jerk is then ``c²`` times the row's ≤ the limit, so the plan keeps it. (With
+    ``c·dt`` the rows would be exact but put the free ``c`` into each of them: p2p_park's
+    solves on the grid took 1.3× as long per iteration, and more iterations.)"""
+    lim = platform.limits
+    rows = []
+    for idx, acc, jerk in (
+        (lay.alpha, lim.steer_accel, lim.steer_jerk),
+        (lay.beta, lim.drive_accel, lim.drive_jerk),
+    ):
+        a = ca.horzcat(*[x[idx[:, j].tolist()] for j in range(idx.shape[1])])  # (n, W)
+        zero = ca.SX.zeros(1, idx.shape[1])
+        d = ca.vertcat(a, zero) - ca.vertcat(zero, a)  # (n + 1, W)
+        rows.append(ca.vec(d) * (acc / (jerk * platform.dt)))
+    return ca.vertcat(*rows)
+
+
 def _obstacle_rows(qx: Any, qy: Any, task: PoseTask) -> list[Any]:
     """Per obstacle, one row per node that is ≥ 0 where the node keeps ``task.clearance``."""
     rows = []
@@ -182,8 +205,12 @@ class PoseNLP:
     reach its targets has zero slack and one that cannot gets as close as it can, and the solve
     converges either way instead of IPOPT's slow proof of infeasibility. The plan with
     ``N ≤ n`` steps selects node ``N − 1`` for the goal and pins it at rest by bounds (steering
-    rates and speeds zero); the nodes after it are left free (they settle at rest at zero
-    cost). One build serves the whole search.
+    rates and speeds zero); with jerk rows every node after it too, else those are left free
+    (they settle at rest at zero cost). One build serves the whole search.
+
+    **Jerk** (``jerk=True``, the default): linear rows keep the steering and drive jerk within
+    the platform's limits (:func:`_jerk_rows`), from rest at the start and back to rest after
+    the goal (the rest nodes after it make the last acceleration ramp down too).
 
     **Free time** (``free_time=True``): the step is ``c·dt`` with ``c`` a decision variable in
     ``c_bounds``, the goal at the last node, and the cost adds ``time_weight`` per second of
@@ -207,6 +234,7 @@ class PoseNLP:
         free_time: bool = False,
         c_bounds: tuple[float, float] = (0.5, 4.0),
         time_weight: float = 10.0,
+        jerk: bool = True,
         cache: SolverCache | None = None,
     ) -> None:
         t0 = time.perf_counter()
@@ -214,6 +242,7 @@ class PoseNLP:
         self.n = n
         self.free_start = free_start
         self.free_time = free_time
+        self.jerk = jerk
         self.n_targets = len(task.via) + 1
         self.s_given = np.zeros(platform.n_wheels)
         ipopt = {**IPOPT_DEFAULTS, **_PLAN_IPOPT, **options}
@@ -230,6 +259,7 @@ class PoseNLP:
                 "weights": asdict(weights),
                 "ipopt": ipopt,
                 "free_time": [free_time, list(c_bounds), time_weight],
+                "jerk": jerk,
             },
         )
         hit = cache.load(key) if cache is not None else None
@@ -237,7 +267,7 @@ class PoseNLP:
             self.solver, arrays = hit
         else:
             self.solver, arrays = self._build(
-                task, weights, ipopt, free_time, c_bounds, time_weight
+                task, weights, ipopt, free_time, c_bounds, time_weight, jerk
             )
             if cache is not None:
                 cache.store(key, self.solver, arrays)
@@ -258,6 +288,7 @@ class PoseNLP:
         free_time: bool,
         c_bounds: tuple[float, float],
         time_weight: float,
+        jerk: bool,
     ) -> tuple[ca.Function, dict[str, np.ndarray]]:
         """Build the solver; return it with the index and bound arrays (see the class)."""
         p, n, m, free_start = self.platform, self.n, self.n_targets, self.free_start
@@ -296,7 +327,8 @@ class PoseNLP:
         parts = [x, ca.vec(q), ca.vec(ep), ca.vec(em)] + ([s_init] if free_start else []) + [c]
         z = ca.vertcat(*parts)
         par = [start, ca.vec(tgt), ca.vec(sel), wslack] + ([] if free_start else [s_init])
-        g = ca.vertcat(g_ocp, g_pose, *g_obs, g_pin)
+        g_jerk = _jerk_rows(x, lay, p) if jerk else ca.SX(0, 1)
+        g = ca.vertcat(g_ocp, g_jerk, g_pose, *g_obs, g_pin)
         nlp = {"x": z, "p": ca.vertcat(*par), "f": f, "g": g}
         solver = ca.nlpsol(
             "icmplan_plan",
@@ -311,6 +343,7 @@ class PoseNLP:
         base = nx + 3 * n + 6 * m
         lo_c, hi_c = np.full(n_c, c_bounds[0]), np.full(n_c, c_bounds[1])
         n_obs = sum(int(gi.numel()) for gi in g_obs)
+        n_jerk = int(g_jerk.numel())
         arrays = {
             "i_q": nx + np.arange(3 * n).reshape(n, 3),
             "i_ep": i_ep,
@@ -323,9 +356,11 @@ class PoseNLP:
             "ubz": np.concatenate(
                 [lay.ubx, np.full(3 * n, np.inf), np.full(6 * m, np.inf), np.full(n_s0, 1e4), hi_c]
             ),
-            "lbg": np.concatenate([lbg_ocp, np.zeros(3 * n), np.zeros(n_obs), np.zeros(3 * m)]),
+            "lbg": np.concatenate(
+                [lbg_ocp, -np.ones(n_jerk), np.zeros(3 * n), np.zeros(n_obs), np.zeros(3 * m)]
+            ),
             "ubg": np.concatenate(
-                [ubg_ocp, np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
+                [ubg_ocp, np.ones(n_jerk), np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
             ),
         }
         for name in _Index.__dataclass_fields__:
@@ -402,8 +437,13 @@ class PoseNLP:
         """Solve the plan with ``steps`` nodes; ``nodes`` (one per target, the last
         ``steps − 1``) select where the targets (rows of ``targets``) are met."""
         lb, ub = self.lbz.copy(), self.ubz.copy()
-        k = steps - 1
-        for idx in (self.lay.rate[k], self.lay.speed[k]):
+        # At rest at the goal node; with jerk rows also after it, so that they bring its
+        # acceleration back to zero. (Without them the free nodes after the goal settle at
+        # rest on their own: p2p_park's solve on the grid took 44 iterations so, 93 held.
+        # With them, bounds on the goal node's accelerations instead of the held tail made
+        # it diverge.)
+        rest = slice(steps - 1, None if self.jerk else steps)
+        for idx in (self.lay.rate[rest], self.lay.speed[rest]):
             lb[idx] = 0.0
             ub[idx] = 0.0
         sel = np.zeros((self.n, self.n_targets))

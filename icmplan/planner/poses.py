@@ -7,9 +7,18 @@ and each via pose at its node, **elastically**: the pose may miss its target by 
 at :data:`~icmplan.planner.pose_nlp.SLACK_WEIGHT` per m, an exact penalty (zero miss whenever
 the target is reachable). So every solve has a solution, and an ``N`` that is too short shows
 as a converged solve that misses, instead of IPOPT's slow and unreliable proof of
-infeasibility. The nodes after ``N − 1`` are free (they settle at rest at zero cost); one build
-serves every ``N ≤ N_max``. The rest of the cost is the OCP's with small weights
+infeasibility. The nodes after ``N − 1`` are at rest; one build serves every
+``N ≤ N_max``. The rest of the cost is the OCP's with small weights
 (:data:`~icmplan.planner.pose_nlp.POSE_WEIGHTS`): a regulariser.
+
+**Jerk-limited** (``jerk=True``, the default): the plan also keeps the platform's steering and
+drive jerk limits (``steer_jerk``, ``drive_jerk``; SPEC names them the smoother's), from rest to
+rest. The default MPC and the Ruckig smoother keep them too, so they execute such a plan
+exactly (``icmplan sim TASK --reference PLAN``); a plan without them has accelerations that jump,
+and a jerk-limited executor lags behind it. The baseline is jerk-limited too, the check checks
+the jerk, and so does every solve except the coarse free-time estimate (below). ``jerk=False``
+gives the rate- and acceleration-limited plans of earlier versions: shorter by a few periods,
+found faster.
 
 **Free time** (the default, :func:`free_time_steps`): the same NLP with a free step ``c·dt``
 (:class:`~icmplan.planner.pose_nlp.PoseNLP` with ``free_time``) and the plan's duration in
@@ -18,7 +27,10 @@ at step ``dt``, slowed by ``c``: every limit and equality still holds, the poses
 so the executed plan is the optimiser's own nodes, checked by the independent check
 (:func:`~icmplan.planner.check.check_plan`). One coarse free-time solve from the baseline
 estimates ``N = ceil(n·c)``, and the solve over ``N`` nodes, repeated with ``N ← ceil(N·c)``
-until ``N`` stays, gives the plan: usually two solves in all.
+until ``N`` stays, gives the plan: usually two or three solves in all. With jerk limits the
+coarse solve has no jerk rows (with them it did not converge) and starts from the baseline
+without jerk limits; the estimate then grows by one ramp of the acceleration at the jerk limit
+and the solves on the grid start from the coarse solution averaged over that ramp.
 
 **Bisection** (the fallback when no free-time solution with ``c ≤ 1`` passes the check, and
 ``free_time=False``): feasibility is monotone in ``N`` (a plan can always wait at rest at the
@@ -151,6 +163,7 @@ class PoseProblem:
     options: Mapping[str, Any]
     slack_weight: float
     cache: SolverCache | None = None
+    jerk: bool = True
 
     @property
     def start(self) -> np.ndarray:
@@ -187,6 +200,7 @@ class PoseProblem:
             task=self.task,
             via_nodes=self.nodes_for(steps)[:-1],
             execution_error=err,
+            jerk=self.jerk,
         )
         return run, probs, vals
 
@@ -198,6 +212,7 @@ class PoseProblem:
             self.steer_init is None,
             self.weights,
             self.options,
+            jerk=self.jerk,
             cache=self.cache,
         )
 
@@ -290,6 +305,7 @@ def free_time_solve(
         free_time=True,
         c_bounds=(0.5, c_hi),
         time_weight=TIME_WEIGHT,
+        jerk=False,
         cache=prob.cache,
     )
     search.build_s += time.perf_counter() - t0
@@ -337,6 +353,7 @@ def _free_time_nlp(prob: PoseProblem, n: int, c_hi: float) -> PoseNLP:
         free_time=True,
         c_bounds=(0.5, c_hi),
         time_weight=TIME_WEIGHT,
+        jerk=prob.jerk,
         cache=prob.cache,
     )
 
@@ -344,8 +361,7 @@ def _free_time_nlp(prob: PoseProblem, n: int, c_hi: float) -> PoseNLP:
 def free_time_steps(
     prob: PoseProblem,
     search: Search,
-    base_traj: Traj,
-    n_base: int,
+    guess: tuple[Traj, int],
     n_max: int,
     progress: Progress | None = None,
 ) -> bool:
@@ -356,14 +372,21 @@ def free_time_steps(
     rates, speeds and rho × c and normalised accelerations × c², which keeps every limit and
     every equality of the OCP (the coordination rows are linear in rho or free of it), and the
     poses (rho·dt per step is unchanged). So the executed plan is the free-time solution itself,
-    mapped exactly, and then checked by the independent check. One coarse solve
-    (:func:`free_time_solve`) estimates ``N = ceil(n·c)``; then the free-time NLP over ``N``
-    nodes (plus :data:`FREE_TIME_MARGIN`) is solved with the goal at node ``N − 1``, and ``N``
+    mapped exactly, and then checked by the independent check. The jerk rows hold on the grid
+    too (:func:`~icmplan.planner.pose_nlp.PoseNLP`: the grid's jerk is ``c³`` times the
+    solution's). One coarse solve without jerk rows (:func:`free_time_solve` from ``guess``,
+    the baseline without jerk limits, and its number of steps) estimates ``N = ceil(n·c)``,
+    plus one ramp of the acceleration at the jerk limit; then the free-time NLP with the jerk
+    rows over ``N`` nodes (plus :data:`FREE_TIME_MARGIN`) is solved with the goal at node
+    ``N − 1``, and ``N``
     moves to ``ceil(N·c)`` until it stays (at most :data:`FREE_TIME_SOLVES` solves); every
     solution with ``c ≤ 1`` that passes the check is a plan, the shortest is kept. At the fixed
-    point ``(N − 1)/N < c ≤ 1``: the free-time optimum needs more than ``N − 1`` periods.
+    point ``(N − 1)/N < c ≤ 1``: the free-time optimum needs more than ``N − 1`` periods. (The
+    jerk rows bound the grid's jerk, ``c²`` times the solution's: a ``c`` below ``(N − 1)/N``
+    then does not mean that ``N − 1`` steps suffice, and the solve on them says whether they
+    do, with ``c ≤ 1`` or not.)
     Updates ``search``; False when bisection has to take over."""
-    est = free_time_solve(prob, search, base_traj, n_base)
+    est = free_time_solve(prob, search, *guess)
     if progress is not None:
         progress(1, 3)
     if est is None:
@@ -371,6 +394,12 @@ def free_time_steps(
     steps, ref = est
     if steps >= n_max:  # nothing shorter than the baseline (or max_duration) expected
         return search.best is not None
+    # The estimate has no jerk rows (with them the coarse solve does not converge); the
+    # jerk-limited plan is longer, by about one ramp of the acceleration at the jerk limit.
+    if prob.jerk:
+        m = _jerk_steps(prob.platform)
+        steps = min(n_max - 1, steps + m)
+        ref = _averaged(ref, m + 1, prob.start)
     n = min(n_max, steps + max(2, math.ceil(FREE_TIME_MARGIN * steps)))
     nlp = _free_time_nlp(prob, n, 1.5 * n_max / steps)
     search.build_s += nlp.build_s
@@ -413,6 +442,42 @@ def free_time_steps(
     if progress is not None:
         progress(2, 3)
     return found is not None
+
+
+def _averaged(traj: Traj, m: int, start: np.ndarray) -> dict[str, np.ndarray]:
+    """``traj`` (from rest to rest) averaged over windows of ``m`` nodes, ``m − 1`` nodes
+    longer: the warm start of the solves with jerk rows. The coarse solution's accelerations
+    jump (it has no jerk rows); averaged, they ramp, as :func:`~icmplan.planner.profiles.
+    jerk_limited` does for the baseline. The averaged nodes are off their ICMs by a little:
+    a guess, not a plan."""
+    box = np.full(m, 1.0 / m)
+
+    def avg(a: np.ndarray, before: np.ndarray) -> np.ndarray:
+        a2 = a.reshape(len(a), -1)
+        pad = np.vstack(
+            [np.repeat(before.reshape(1, -1), m - 1, 0), a2, np.repeat(a2[-1:], m - 1, 0)]
+        )
+        out = np.stack([np.convolve(pad[:, j], box, "valid") for j in range(a2.shape[1])], axis=1)
+        return out.reshape((len(out), *a.shape[1:]))
+
+    w = traj["steer"].shape[1]
+    u = avg(traj["u"], traj["u"][0])
+    return {
+        "steer": avg(traj["steer"], np.asarray(traj["s_init"], float)),
+        "speed": avg(traj["speed"], np.zeros(w)),
+        "rho": avg(traj["rho"], np.zeros(1)),
+        "u": u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12),
+        "pose": avg(traj["pose"], np.asarray(start, float)),
+        "s_init": traj["s_init"],
+    }
+
+
+def _jerk_steps(platform: Platform) -> int:
+    """Periods to ramp the steering or the drive acceleration from zero to its limit at the
+    jerk limit, the longer of the two."""
+    lim = platform.limits
+    ramp_s = max(lim.steer_accel / lim.steer_jerk, lim.drive_accel / lim.drive_jerk)
+    return math.ceil(ramp_s / platform.dt - 1e-9)
 
 
 #: Start of bisection's verdict on an N whose solve did not converge twice (counted infeasible).
@@ -514,10 +579,12 @@ def plan_poses(
     options: Mapping[str, Any] | None = None,
     slack_weight: float = SLACK_WEIGHT,
     free_time: bool = True,
+    jerk: bool = True,
     cache: SolverCache | str | Path | None = None,
 ) -> PlanResult:
     """Minimum-time motion from ``task.start`` through ``task.via`` to ``task.goal``, at rest at
-    both ends, within the wheel limits (see the module docstring for the formulation). (Long
+    both ends, within the wheel limits, jerk included (see the module docstring for the
+    formulation). (Long
     only by this documentation: the body validates, builds the baseline and the
     :class:`PoseProblem`, and hands over to :func:`free_time_steps` or :func:`bisect_steps`.)
 
@@ -543,6 +610,9 @@ def plan_poses(
     free_time : bool
         Find the number of steps with one free-time solve (:func:`free_time_steps`), with
         bisection as the fallback; False: bisection only (the method of earlier versions).
+    jerk : bool
+        Keep the platform's steering and drive jerk limits too (the default); False: rate and
+        acceleration limits only (shorter plans, found faster, whose accelerations jump).
     cache : SolverCache, path or None
         Built solvers are loaded from and stored in this directory
         (:class:`~icmplan.planner.cache.SolverCache`); None builds every solver.
@@ -574,9 +644,10 @@ def plan_poses(
         "options": options,
         "slack_weight": slack_weight,
         "initial_steer": "free" if free else "given",
+        "jerk": jerk,
     }
     try:
-        base = baseline(platform, task, initial_steer)
+        base = baseline(platform, task, initial_steer, jerk=jerk)
     except Unreachable as exc:
         return PlanResult(
             success=False,
@@ -603,6 +674,7 @@ def plan_poses(
         options=options,
         slack_weight=slack_weight,
         cache=as_cache(cache),
+        jerk=jerk,
     )
     base_traj = _baseline_traj(base, prob.start, platform.n_wheels)
     _, probs_b, _ = prob.verify(base_traj, n_base)
@@ -617,7 +689,13 @@ def plan_poses(
     method = "baseline"
     if n_max >= 2 and hi - search.lo > 1:
         method = "free_time"
-        if not (free_time and free_time_steps(prob, search, base_traj, n_base, n_max, progress)):
+        # The coarse solve starts from the baseline without jerk limits (shorter, and the
+        # solve from it converges; from the jerk-limited one it did not within 150 iterations).
+        guess = (base_traj, n_base)
+        if jerk:
+            quick = baseline(platform, task, initial_steer, jerk=False)
+            guess = (_baseline_traj(quick, prob.start, platform.n_wheels), quick.n)
+        if not (free_time and free_time_steps(prob, search, guess, n_max, progress)):
             method = "bisection"
             bisect_steps(prob, search, hi, n_max, base_traj, progress)
     if progress is not None:

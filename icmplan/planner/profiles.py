@@ -1,6 +1,7 @@
 """One-dimensional rest-to-rest profiles: the continuous bang-bang time and its discrete
 counterpart on the output grid (rates held over each period, accelerations as finite
-differences), used by the baseline and for the planner's bounds."""
+differences), jerk-limited by a moving average, used by the baseline and for the planner's
+bounds."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bang_bang_steps", "bang_bang_time", "max_profile", "ramp"]
+__all__ = ["bang_bang_steps", "bang_bang_time", "jerk_limited", "max_profile", "ramp"]
 
 
 def bang_bang_time(distance: float, speed: float, accel: float) -> float:
@@ -45,11 +46,43 @@ def bang_bang_steps(distance: float, speed: float, accel: float, dt: float) -> i
     return n
 
 
-def ramp(distance: float, speed: float, accel: float, dt: float, n: int | None = None) -> Any:
-    """Rates of a rest-to-rest move of ``distance`` (signed) on ``n`` nodes (default: fewest)."""
+def ramp(
+    distance: float,
+    speed: float,
+    accel: float,
+    dt: float,
+    n: int | None = None,
+    *,
+    jerk: float | None = None,
+) -> Any:
+    """Rates of a rest-to-rest move of ``distance`` (signed) on ``n`` nodes (default: fewest);
+    with ``jerk``, that profile averaged over a window of ``m`` nodes (:func:`jerk_limited`):
+    ``n + m − 1`` nodes."""
     if n is None:
         n = bang_bang_steps(distance, speed, accel, dt)
     if n == 0:
         return np.zeros(0)
     prof = max_profile(n, speed, accel, dt)
-    return prof * (distance / (dt * float(np.sum(prof))))
+    rates = prof * (distance / (dt * float(np.sum(prof))))
+    return rates if jerk is None else jerk_limited(rates, jerk, dt)
+
+
+def jerk_limited(rates: np.ndarray, jerk: float, dt: float) -> np.ndarray:
+    """Rest-to-rest ``rates`` (rest before the first and at the last node) averaged over the
+    fewest ``m`` nodes that keep the jerk (second difference of the rates over ``dt²``, from
+    and to rest at zero acceleration) within ``jerk``: the same distance, no higher rate or
+    acceleration, ``m − 1`` nodes longer. A trapezoid of accelerations averaged over
+    ``accel/jerk`` is the continuous jerk-limited profile (an S-curve); on the grid the
+    window is rounded up to whole periods."""
+    r = np.asarray(rates, float)
+    if r.size == 0:
+        return r
+    acc_max = float(np.abs(np.diff(np.concatenate([[0.0], r]))).max()) / dt
+    m = 1  # a profile within the jerk already is returned as it is
+    while True:
+        out = np.convolve(r, np.full(m, 1.0 / m)) if m > 1 else r
+        acc = np.diff(np.concatenate([[0.0], out, [0.0]])) / dt
+        if float(np.abs(np.diff(acc)).max()) / dt <= jerk * (1 - 1e-9):
+            return out
+        # the window of a ramp of the acceleration at the jerk limit, then one more a time
+        m = max(m + 1, math.ceil(acc_max / (jerk * dt) - 1e-9))
