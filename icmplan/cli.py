@@ -290,6 +290,13 @@ def _add_plan_args(p: argparse.ArgumentParser) -> None:
         help="keep built solvers (pose tasks and command tracking) in DIR for the next run "
         "(without DIR: ~/.cache/icmplan; entries are tens of MB)",
     )
+    p.add_argument(
+        "--no-jerk",
+        dest="jerk",
+        action="store_false",
+        help="pose tasks: rate and acceleration limits only, not the jerk limits (shorter "
+        "plans, found faster; the default MPC and the smoother keep the jerk and lag them)",
+    )
     p.set_defaults(func=_cmd_plan)
 
 
@@ -423,7 +430,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             raise InputError(f"--cache: {cache} is not writable")
     progress = Progress(f"plan {scenario.name}", delay=0.0)
     try:
-        result = plan(platform, scenario, progress=progress, cache=cache)
+        result = plan(platform, scenario, progress=progress, cache=cache, jerk=args.jerk)
     finally:
         progress.close()
     summary = result.summary()

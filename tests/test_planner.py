@@ -376,6 +376,21 @@ def test_plan_cli_cache_option(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "s").read_text())["plan_success"]
 
 
+def test_plan_cli_no_jerk(tmp_path: Path) -> None:
+    from icmplan.cli import main
+
+    toml = tmp_path / "t.toml"
+    toml.write_text("initial_steer = 0.0\n[poses]\nstart = [0, 0, 0]\ngoal = [0.2, 0, 0]\n")
+    runs = {}
+    for flags in ((), ("--no-jerk",)):
+        out = tmp_path / f"plan{len(flags)}.npz"
+        assert main(["plan", str(toml), "--out", str(out), *flags]) == 0
+        runs[flags] = load_run(out)
+    jerky, smooth = runs[("--no-jerk",)], runs[()]
+    assert jerky.n < smooth.n
+    assert plan_jerk(smooth)[1] <= LIM.drive_jerk * (1 + 1e-6) < plan_jerk(jerky)[1]
+
+
 def test_plan_cli_cache_option_on_a_command_scenario(tmp_path: Path) -> None:
     from icmplan.cli import main
 

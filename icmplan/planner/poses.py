@@ -449,7 +449,8 @@ def _averaged(traj: Traj, m: int, start: np.ndarray) -> dict[str, np.ndarray]:
     longer: the warm start of the solves with jerk rows. The coarse solution's accelerations
     jump (it has no jerk rows); averaged, they ramp, as :func:`~icmplan.planner.profiles.
     jerk_limited` does for the baseline. The averaged nodes are off their ICMs by a little:
-    a guess, not a plan."""
+    a guess, not a plan. (p2p_park's first solve on the grid: 150 iterations without the
+    average or over 11 nodes, 125 over the ramp's 6.)"""
     box = np.full(m, 1.0 / m)
 
     def avg(a: np.ndarray, before: np.ndarray) -> np.ndarray:
