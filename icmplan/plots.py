@@ -550,7 +550,9 @@ def _per_wheel_grid(
             if lb not in lbls:
                 handles.append(h)
                 lbls.append(lb)
-    fig.legend(handles, lbls, loc="outside lower center", ncols=min(len(lbls), 8), fontsize=8)
+    # four entries a row per column of panels: one column (a plan's figure) cut off six
+    ncols = min(len(lbls), 8, 4 * n)
+    fig.legend(handles, lbls, loc="outside lower center", ncols=ncols, fontsize=8)
     fig.suptitle(suptitle)
     return fig
 
