@@ -464,6 +464,8 @@ _TABLE = (
     ("peak_steer_accel", "rad/s²"),
     ("peak_wheel_speed", "m/s"),
     ("peak_wheel_accel", "m/s²"),
+    ("peak_steer_jerk", "rad/s³"),  # pose plans (the planner's check), not run metrics
+    ("peak_wheel_jerk", "m/s³"),
     ("violations", "samples"),
     ("violations_steer_rate", "samples"),
     ("violations_steer_accel", "samples"),

@@ -254,9 +254,13 @@ def test_short_translation_is_jerk_limited_and_near_ruckigs_time() -> None:
     assert peak_jerks(fast.run.steer_rate, fast.run.wheel_speed)[1] > 2 * LIM.drive_jerk
     probs, vals = check_plan(COB, fast.run, task=t, jerk=True)
     assert any("drive jerk" in p for p in probs)
-    assert vals["peak_drive_jerk"] == pytest.approx(plan_jerk(fast.run)[1])
+    assert vals["peak_wheel_jerk"] == pytest.approx(plan_jerk(fast.run)[1])
     probs, _ = check_plan(COB, res.run, task=t, jerk=True)
     assert probs == []
+    # the plan's summary (and icmplan plan's table) shows the peak jerks against the limits
+    s = res.summary()
+    assert s["peak_wheel_jerk"] == pytest.approx(plan_jerk(res.run)[1])
+    assert 0.9 < s["peak_wheel_jerk_ratio"] <= 1 + 1e-6
 
 
 def test_translate_and_turn_is_faster_than_the_baseline() -> None:

@@ -55,10 +55,15 @@ def check_plan(
     if motor.size and motor.max() > lim.drive_speed * (1 + 1e-6):
         problems.append(f"drive motor limit exceeded ({motor.max():.4g} m/s)")
     if jerk and run.n:
-        vals["peak_steer_jerk"], vals["peak_drive_jerk"] = peaks = plan_jerk(run)
-        for peak, bound, what in zip(
-            peaks, (lim.steer_jerk, lim.drive_jerk), ("steering", "drive"), strict=True
+        peaks = plan_jerk(run)
+        for peak, bound, what, key in zip(
+            peaks,
+            (lim.steer_jerk, lim.drive_jerk),
+            ("steering", "drive"),
+            ("peak_steer_jerk", "peak_wheel_jerk"),
+            strict=True,
         ):
+            vals[key], vals[f"{key}_ratio"] = peak, peak / bound
             if peak > bound * (1 + 1e-6):
                 problems.append(f"{what} jerk {peak:.4g} above the limit {bound:g}")
     if execution_error > EXEC_TOL:

@@ -113,6 +113,10 @@ class PlanResult:
             "via_error_m",
             "via_error_rad",
             "min_clearance_m",
+            "peak_steer_jerk",  # pose plans (checked), with their ratios to the limits
+            "peak_steer_jerk_ratio",
+            "peak_wheel_jerk",
+            "peak_wheel_jerk_ratio",
             "execution_error",
             "windows",
         ):
