@@ -58,6 +58,10 @@ POSE_WEIGHTS = Weights(
 _PLAN_IPOPT: Mapping[str, Any] = {
     "warm_start_init_point": "no",
     "max_iter": 150,
+    # A guard, not a budget: a solve that runs away (Care-O-bot 4's p2p_park without jerk
+    # rows, from a converged coarse solve: Hessian regularisation 1e11, 5 s an iteration)
+    # stops here and counts as not converged; the usual ones take 0.2-10 s.
+    "max_wall_time": 60.0,
     "print_level": 0,
 }
 #: ``options`` of the pose solves that the benchmark compares with the default in the same

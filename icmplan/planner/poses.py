@@ -271,6 +271,10 @@ def probe(
 #: The free-time solve has the lower bound's nodes (at least this many): its step ``c·dt``
 #: then comes out a little longer than the control period.
 FREE_TIME_MIN_NODES = 10
+#: IPOPT's iteration limit of the coarse free-time solve (the pose solves' is 150): Care-O-bot
+#: 4's p2p_park needs 252 iterations there; at 150 it failed and bisection took 98 s instead
+#: of 10 s for the same plan. The caller's ``options`` win.
+COARSE_MAX_ITER = 400
 #: Cost per second of plan in the free-time solve: small against the price of a miss (1 mm
 #: costs as much as 1 s at the default slack weight × 10), large against the regulariser.
 TIME_WEIGHT = 10.0
@@ -301,7 +305,7 @@ def free_time_solve(
         prob.task,
         prob.steer_init is None,
         prob.weights,
-        prob.options,
+        {"max_iter": COARSE_MAX_ITER, **prob.options},
         free_time=True,
         c_bounds=(0.5, c_hi),
         time_weight=TIME_WEIGHT,
