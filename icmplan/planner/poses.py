@@ -377,18 +377,17 @@ def free_time_steps(
     every equality of the OCP (the coordination rows are linear in rho or free of it), and the
     poses (rho·dt per step is unchanged). So the executed plan is the free-time solution itself,
     mapped exactly, and then checked by the independent check. The jerk rows hold on the grid
-    too (:func:`~icmplan.planner.pose_nlp.PoseNLP`: the grid's jerk is ``c³`` times the
-    solution's). One coarse solve without jerk rows (:func:`free_time_solve` from ``guess``,
+    too (:func:`~icmplan.planner.pose_nlp._jerk_rows`: the grid's jerk is ``c²`` times the
+    rows' value). One coarse solve without jerk rows (:func:`free_time_solve` from ``guess``,
     the baseline without jerk limits, and its number of steps) estimates ``N = ceil(n·c)``,
     plus one ramp of the acceleration at the jerk limit; then the free-time NLP with the jerk
     rows over ``N`` nodes (plus :data:`FREE_TIME_MARGIN`) is solved with the goal at node
-    ``N − 1``, and ``N``
-    moves to ``ceil(N·c)`` until it stays (at most :data:`FREE_TIME_SOLVES` solves); every
-    solution with ``c ≤ 1`` that passes the check is a plan, the shortest is kept. At the fixed
-    point ``(N − 1)/N < c ≤ 1``: the free-time optimum needs more than ``N − 1`` periods. (The
-    jerk rows bound the grid's jerk, ``c²`` times the solution's: a ``c`` below ``(N − 1)/N``
-    then does not mean that ``N − 1`` steps suffice, and the solve on them says whether they
-    do, with ``c ≤ 1`` or not.)
+    ``N − 1``, and ``N`` moves to ``ceil(N·c)`` until it stays (at most
+    :data:`FREE_TIME_SOLVES` solves); every solution with ``c ≤ 1`` that passes the check is a
+    plan, the shortest is kept. At the fixed point ``(N − 1)/N < c ≤ 1``: the free-time optimum
+    needs more than ``N − 1`` periods. (With jerk rows, which bound the grid's jerk at ``c²``
+    times their value, a ``c`` below ``(N − 1)/N`` does not mean that ``N − 1`` steps suffice;
+    the solve on them says whether they do, with ``c ≤ 1`` or not.)
     Updates ``search``; False when bisection has to take over."""
     est = free_time_solve(prob, search, *guess)
     if progress is not None:
