@@ -201,7 +201,8 @@ def test_jerk_limited_ramp_keeps_distance_rate_accel_and_jerk(d: float) -> None:
     assert r[-1] == 0.0 and np.abs(r).max() <= v * (1 + 1e-12)
     acc = np.diff(np.concatenate([[0.0], r, [0.0]])) / DT
     assert np.abs(acc).max() <= a * (1 + 1e-12)
-    assert np.abs(np.diff(acc)).max() / DT <= j
+    # the jerk from rest (zero acceleration before the first row) included
+    assert np.abs(np.diff(np.concatenate([[0.0], acc]))).max() / DT <= j
     # Never faster than the continuous optimum by more than the grid can gain, and within a
     # few periods of it (a moving average is the optimum where the acceleration saturates).
     t = jerk_time(d, v, a, j)
@@ -458,15 +459,18 @@ def test_the_default_mpc_executes_a_default_plan_exactly() -> None:
     its defaults (jerk rows, preview of the plan) behind the Ruckig smoother. The plan keeps
     the jerk limits, so the MPC follows it exactly: the same twist every step, the same end.
     (A plan without jerk rows jumps in acceleration; the same MPC then ended 82-129 mm from
-    it.) The budget is unlimited so that a late solve on a busy machine cannot interfere."""
+    it.) The plan reaches the drive-speed limit and brakes from it at the jerk limit: the
+    MPC's continuous room-to-brake test a·|a|/(2J) rejected that (tracking 0.016 m/s here).
+    The budget is unlimited so that a late solve on a busy machine cannot interfere."""
     from icmplan.controllers import make_controller
     from icmplan.sim import simulate
     from icmplan.smoothing import RuckigSmoother
 
-    t = task((0.3, 0.2, 0.8))
+    t = task((1.0, 0.3, 0.8))  # far enough to reach the drive-speed limit
     res = plan_poses(COB, t, initial_steer=0.0)
     assert_valid_pose_plan(res, t)
     assert res.run is not None
+    assert summarize(res.run)["peak_wheel_speed_ratio"] > 0.99
     ref = reference(res.run)
     mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
     run = simulate(

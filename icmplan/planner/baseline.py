@@ -23,7 +23,7 @@ import numpy as np
 from icmplan.errors import InputError
 from icmplan.kinematics import integrate_poses, wheel_direction, wheel_setpoints
 from icmplan.planner.geometry import icm_rows, pose_targets, slerp, wheels_for
-from icmplan.planner.profiles import bang_bang_steps, ramp
+from icmplan.planner.profiles import bang_bang_steps, ramp, rest_to_rest_jerk
 from icmplan.platform import Platform
 from icmplan.scenario import Obstacle, PoseTask
 from icmplan.sim import initial_angles
@@ -150,11 +150,12 @@ class _Builder:
             ss = np.asarray(wheel_setpoints(self.p, icm_rows(np.ones(n), us), ref)[0], float)
             r = np.diff(np.vstack([self.s[None], ss]), axis=0) / self.dt
             acc = np.diff(np.vstack([zero, r]), axis=0) / self.dt
-            # jerk from rest and back to rest (the next phase starts at zero acceleration)
-            jk = np.diff(np.vstack([zero, acc, zero]), axis=0) / self.dt
             r_ok = np.abs(r).max() <= self.steer_rate * (1 - 1e-10)
             a_ok = np.abs(acc).max() <= lim.steer_accel * (1 - 1e-10)
-            j_ok = not self.jerk or np.abs(jk).max() <= lim.steer_jerk * (1 - 1e-10)
+            # the jerk back to rest too: the next phase starts at zero acceleration
+            j_ok = not self.jerk or (
+                np.abs(rest_to_rest_jerk(r, self.dt)).max() <= lim.steer_jerk * (1 - 1e-10)
+            )
             if r_ok and a_ok and j_ok and np.abs(r[-1]).max() < 1e-12:
                 return ss, us
             if not a_ok:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from icmplan.planner.geometry import pose_targets, wrap
+from icmplan.planner.profiles import rest_to_rest_jerk
 from icmplan.platform import Platform
 from icmplan.runfile import Run, summarize
 from icmplan.scenario import PoseTask
@@ -112,9 +113,7 @@ def plan_jerk(run: Run) -> tuple[float, float]:
     """Peak steering jerk (rad/s³) and drive jerk (m/s³) of a run that starts and ends at
     rest: second differences of its steering rates and wheel speeds over ``dt²``, with zero
     rate and acceleration before the first row and zero acceleration after the last."""
-    out = []
-    for rate in (run.steer_rate, run.wheel_speed):
-        zero = np.zeros((1, rate.shape[1]))
-        acc = np.diff(np.vstack([zero, rate]), axis=0) / run.dt
-        out.append(float(np.abs(np.diff(np.vstack([zero, acc, zero]), axis=0)).max()) / run.dt)
-    return out[0], out[1]
+    steer, drive = (
+        float(np.abs(rest_to_rest_jerk(r, run.dt)).max()) for r in (run.steer_rate, run.wheel_speed)
+    )
+    return steer, drive

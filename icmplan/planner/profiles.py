@@ -10,7 +10,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bang_bang_steps", "bang_bang_time", "jerk_limited", "max_profile", "ramp"]
+__all__ = [
+    "bang_bang_steps",
+    "bang_bang_time",
+    "jerk_limited",
+    "max_profile",
+    "ramp",
+    "rest_to_rest_jerk",
+]
 
 
 def bang_bang_time(distance: float, speed: float, accel: float) -> float:
@@ -81,8 +88,17 @@ def jerk_limited(rates: np.ndarray, jerk: float, dt: float) -> np.ndarray:
     m = 1  # a profile within the jerk already is returned as it is
     while True:
         out = np.convolve(r, np.full(m, 1.0 / m)) if m > 1 else r
-        acc = np.diff(np.concatenate([[0.0], out, [0.0]])) / dt
-        if float(np.abs(np.diff(acc)).max()) / dt <= jerk * (1 - 1e-9):
+        if float(np.abs(rest_to_rest_jerk(out, dt)).max()) <= jerk * (1 - 1e-9):
             return out
         # the window of a ramp of the acceleration at the jerk limit, then one more a time
         m = max(m + 1, math.ceil(acc_max / (jerk * dt) - 1e-9))
+
+
+def rest_to_rest_jerk(rates: np.ndarray, dt: float) -> np.ndarray:
+    """Jerk of ``rates`` (rows in time, any columns) as finite differences, from rest (zero
+    rate and acceleration before the first row) and back to rest (zero acceleration after
+    the last): second differences over ``dt²``, one row more than ``rates``."""
+    r = np.asarray(rates, float)
+    zero = np.zeros((1, *r.shape[1:]))
+    acc = np.diff(np.concatenate([zero, r]), axis=0) / dt
+    return np.diff(np.concatenate([zero, acc, zero]), axis=0) / dt
