@@ -294,7 +294,7 @@ def _add_plan_args(p: argparse.ArgumentParser) -> None:
         "--no-jerk",
         dest="jerk",
         action="store_false",
-        help="pose tasks: rate and acceleration limits only, not the jerk limits (shorter "
+        help="rate and acceleration limits only, not the jerk limits (pose tasks: shorter "
         "plans, found faster; the default MPC and the smoother keep the jerk and lag them)",
     )
     p.set_defaults(func=_cmd_plan)

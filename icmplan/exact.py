@@ -22,7 +22,7 @@ from icmplan.kinematics import SINGULAR_SPEED, steering_directions, twist_to_icm
 from icmplan.platform import Platform
 from icmplan.state import WheelState
 
-__all__ = ["Following", "follow", "state_after"]
+__all__ = ["Following", "follow", "state_after", "steer_accel_after"]
 
 
 @dataclass(frozen=True)
@@ -154,3 +154,13 @@ def state_after(
     return WheelState(
         steer[-1].copy(), (steer[-1] - prev_s) / dt, speed[-1].copy(), (speed[-1] - prev_v) / dt
     )
+
+
+def steer_accel_after(platform: Platform, before: WheelState, steer: np.ndarray) -> np.ndarray:
+    """The steering acceleration (W,), rad/s², after executing the rows ``steer`` (m, W),
+    m ≥ 1, exactly from ``before``: the last difference of their rates (finite differences,
+    as :func:`state_after` takes them; the rate before the first row is ``before.steer_rate``)."""
+    dt = platform.dt
+    rates = np.diff(np.vstack([before.steer, steer]), axis=0) / dt
+    prev = rates[-2] if len(rates) > 1 else before.steer_rate
+    return np.asarray((rates[-1] - prev) / dt, dtype=float)

@@ -8,14 +8,17 @@
    without jerk rows); and each default and jerk-free plan executed as ``icmplan sim TASK
    --reference PLAN`` does (the default MPC with preview, Ruckig on, the 20 ms budget): how far
    from the plan's end it stops.
-2. Command tracking: the plan against the closed-loop MPC (no smoothing on either) on
-   ``problems/slalom.toml`` and ``problems/fig10.toml``: tracking RMS and violations.
+2. Command tracking: the plan (jerk-limited, the default, and without jerk rows) against the
+   closed-loop MPC (no smoothing on either) on ``problems/slalom.toml`` and
+   ``problems/fig10.toml``: tracking RMS, violations and peak jerks; and each plan executed as
+   ``icmplan sim SCENARIO --reference PLAN`` does.
 3. Solve times of command tracking for scenarios of 10 s, 60 s and 300 s at 50 Hz (a slalom-like
    command of constant forward speed, oscillating rotation and sideways drift, with stops):
    each method of ``--methods`` (the default splice method, and the windows method of earlier
    versions: not at 300 s unless ``--full``) with each solver of ``--solvers`` (IPOPT, the
    default, and fatrop), with an empty solver cache, then warm (median of ``--repeats``), all
-   in the same run. Each row prints wall and CPU seconds (the CPU time of this process: less
+   in the same run; the splice method with IPOPT also without jerk rows (``jerk=False``). Each
+   row prints wall and CPU seconds (the CPU time of this process: less
    sensitive to the other jobs of a shared machine) and the load average before and after.
 
 Usage::
@@ -210,10 +213,20 @@ def tracking_section(p: Platform, quick: bool) -> None:
         _, cmd = sc.sample(p.dt)
         if quick:
             cmd = cmd[:100]
-        t0 = time.perf_counter()
-        res = plan_commands(p, cmd, initial_steer=sc.initial_steer, scenario=name)
-        wall = time.perf_counter() - t0
-        sp = res.summary()
+        for jerk in (True, False):
+            label = "plan" if jerk else "plan without jerk rows"
+            t0 = time.perf_counter()
+            res = plan_commands(p, cmd, initial_steer=sc.initial_steer, scenario=name, jerk=jerk)
+            wall = time.perf_counter() - t0
+            sp = res.summary()
+            print(
+                f"  {name} ({len(cmd)} steps), {label}: tracking_rms "
+                f"{sp.get('tracking_rms', np.nan):.5f} m/s, violations {sp.get('violations')}, "
+                f"peak jerks {sp.get('peak_steer_jerk_ratio', np.nan):.2f} / "
+                f"{sp.get('peak_wheel_jerk_ratio', np.nan):.2f} of the limits, "
+                f"{sp.get('windows', 0)} windows, solve {res.solve_time:.1f} s (wall {wall:.1f} s)"
+            )
+            _executed(p, label, res)
         t0 = time.perf_counter()
         run = simulate(
             p,
@@ -225,9 +238,7 @@ def tracking_section(p: Platform, quick: bool) -> None:
         wall_mpc = time.perf_counter() - t0
         sm = summarize(run)
         print(
-            f"  {name} ({len(cmd)} steps): plan tracking_rms {sp.get('tracking_rms', np.nan):.5f}"
-            f" m/s, violations {sp.get('violations')}, solve {res.solve_time:.1f} s (wall "
-            f"{wall:.1f} s); MPC tracking_rms {sm['tracking_rms']:.5f} m/s, violations "
+            f"  {name}: closed-loop MPC tracking_rms {sm['tracking_rms']:.5f} m/s, violations "
             f"{sm['violations']}, fallback {sm['fallback_fraction']:.3f} (wall {wall_mpc:.1f} s)"
         )
 
@@ -255,7 +266,10 @@ def timing_section(
             # The windows method (the earlier default) takes minutes at 300 s: only with --full.
             if method == "windows" and dur >= 300.0 and not full:
                 continue
-            for solver in solvers:
+            variants = [(solver, True) for solver in solvers]
+            if method == "splice" and "ipopt" in solvers:
+                variants.append(("ipopt", False))
+            for solver, jerk in variants:
                 with tempfile.TemporaryDirectory() as cache:  # empty for each first row
                     labels = ["cold cache"] + ["warm cache"] * max(repeats, 1)
                     warm: list[tuple[float, float]] = []
@@ -271,6 +285,7 @@ def timing_section(
                             lookahead=lookahead,
                             cache=cache,
                             solver=solver,  # type: ignore[arg-type]
+                            jerk=jerk,
                         )
                         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                         s = res.summary()
@@ -279,7 +294,8 @@ def timing_section(
                         st = res.run.meta["controller"]["settings"] if res.run else {}
                         print(
                             f"  {dur:g} s ({len(cmd)} steps), {method} "
-                            f"{st.get('window')}/{st.get('lookahead')}, {solver}, {label}: "
+                            f"{st.get('window')}/{st.get('lookahead')}, {solver}"
+                            f"{'' if jerk else ', no jerk rows'}, {label}: "
                             f"{res.status}, {s.get('windows', 0)} windows, exact "
                             f"{res.info.get('exact_steps', 0)} steps, {res.iterations} "
                             f"iterations, build {res.build_time:.2f} s, solve "
@@ -290,7 +306,8 @@ def timing_section(
                         )
                 if warm:
                     print(
-                        f"  {dur:g} s, {method}, {solver}: warm-cache median wall "
+                        f"  {dur:g} s, {method}, {solver}{'' if jerk else ', no jerk rows'}: "
+                        f"warm-cache median wall "
                         f"{statistics.median(w for w, _ in warm):.2f} s, CPU "
                         f"{statistics.median(c for _, c in warm):.2f} s"
                     )

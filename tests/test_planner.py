@@ -75,11 +75,16 @@ def peak_jerks(rate: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def step_command(n: int, k_step: int, before: tuple, after: tuple) -> np.ndarray:
-    """``before`` for rows < k_step (ramped up over 10 rows from rest), then ``after``."""
+def step_command(
+    n: int, k_step: int, before: tuple, after: tuple, ramp: int = 10, smooth: bool = False
+) -> np.ndarray:
+    """``before`` for rows < k_step (ramped up over ``ramp`` rows from rest: linearly, or
+    with ``smooth`` along 3s² − 2s³, whose jerk the wheels can follow from rest if the ramp
+    is long enough), then ``after``."""
     cmd = np.zeros((n, 3))
     cmd[:k_step] = before
-    cmd[:10] *= (np.arange(10) / 10.0)[:, None]
+    s = np.arange(ramp) / ramp
+    cmd[:ramp] *= (3 * s**2 - 2 * s**3 if smooth else s)[:, None]
     cmd[k_step:] = after
     return cmd
 
@@ -663,14 +668,18 @@ def test_splice_follows_exactly_and_solves_only_around_the_change() -> None:
     from icmplan.kinematics import clamp_command
     from icmplan.state import WheelState
 
-    cmd = step_command(300, 150, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    # A start the wheels can follow within the jerk limits too (a linear ramp over 10 rows
+    # jumps in acceleration: 75 m/s³ of drive jerk against 20).
+    cmd = step_command(300, 150, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3), ramp=50, smooth=True)
     steer0 = follow_start(cmd)
     res = plan_commands(COB, cmd, initial_steer=steer0, window=80, lookahead=20)
     assert res.success, res.message
     s = res.summary()
     assert s["violations"] == 0 and s["execution_error"] <= 1e-9
+    assert s["peak_steer_jerk_ratio"] <= 1 + 1e-6 and s["peak_wheel_jerk_ratio"] <= 1 + 1e-6
     assert res.run is not None and 0 < res.info["exact_steps"] < 300
-    exact = follow(COB, WheelState.at_rest(COB, steer0), clamp_command(COB, cmd)[0])
+    at_rest = WheelState.at_rest(COB, steer0)
+    exact = follow(COB, at_rest, clamp_command(COB, cmd)[0], accel=np.zeros(4))
     k0 = round(res.info["log"][0]["t0"] / DT)
     assert 140 < exact.feasible <= 150 and k0 == exact.feasible - 20
     np.testing.assert_array_equal(res.run.steer[:k0], exact.steer[:k0])
@@ -683,6 +692,39 @@ def test_splice_follows_exactly_and_solves_only_around_the_change() -> None:
     assert s["tracking_rms"] <= win.summary()["tracking_rms"] * 1.05 + 1e-6
 
 
+def test_the_default_mpc_executes_a_default_command_plan_exactly() -> None:
+    """A command plan, executed as ``icmplan sim SCENARIO --reference PLAN`` does (the default
+    MPC behind the Ruckig smoother, the plan previewed): the plan keeps the jerk limits, so
+    the MPC follows it exactly, step for step. The command's sudden change is beyond them:
+    the plan without jerk rows has 8.9 times the steering jerk limit, and the same MPC tracked
+    that plan to 0.0067 m/s and ended 0.7 mm from its end. The budget is unlimited so that a
+    late solve on a busy machine cannot interfere."""
+    from icmplan.controllers import make_controller
+    from icmplan.sim import simulate
+    from icmplan.smoothing import RuckigSmoother
+
+    cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3), ramp=50, smooth=True)
+    res = plan_commands(COB, cmd, initial_steer=follow_start(cmd))
+    assert res.success and res.run is not None
+    s = res.summary()
+    assert s["peak_steer_jerk_ratio"] <= 1 + 1e-6 and s["peak_wheel_jerk_ratio"] <= 1 + 1e-6
+    loose = plan_commands(COB, cmd, initial_steer=follow_start(cmd), jerk=False)
+    assert loose.summary()["peak_steer_jerk_ratio"] > 2
+    ref = reference(res.run)
+    mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
+    run = simulate(
+        COB,
+        ref.commands,
+        mpc,
+        initial_steer=ref.initial_steer,
+        smoother=RuckigSmoother(COB),
+        preview=ref.commands,
+    )
+    assert np.all(run.mode == 0)
+    assert summarize(run)["tracking_rms"] < 1e-9
+    np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
+
+
 def test_a_short_stretch_gets_the_short_window() -> None:
     # With the default window, a window before a stretch beyond the limits that ends soon
     # after it starts has lookahead + SPLICE_SHORT_KEEP nodes (its own solver); a long
@@ -690,7 +732,7 @@ def test_a_short_stretch_gets_the_short_window() -> None:
     from icmplan.planner.tracking import SPLICE_SHORT_KEEP, splice_window
 
     window, lookahead = splice_window(COB)
-    cmd = step_command(400, 200, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3))
+    cmd = step_command(400, 200, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3), ramp=50, smooth=True)
     res = plan_commands(COB, cmd, initial_steer=follow_start(cmd))
     assert res.success, res.message
     assert [e["nodes"] for e in res.info["log"]] == [lookahead + SPLICE_SHORT_KEEP]
@@ -701,7 +743,8 @@ def test_a_short_stretch_gets_the_short_window() -> None:
 def test_a_command_the_wheels_can_follow_needs_no_solver() -> None:
     t = np.arange(400) * DT
     cmd = np.column_stack([0.3 + 0.05 * np.sin(t), 0.05 * np.sin(0.5 * t), 0.2 * np.cos(t)])
-    cmd[:50] *= (np.arange(50) / 50.0)[:, None] ** 2  # a gentle start from rest
+    s = np.arange(50) / 50.0
+    cmd[:50] *= (3 * s**2 - 2 * s**3)[:, None]  # a gentle start from rest, jerk included
     res = plan_commands(COB, cmd, initial_steer=follow_start(cmd))
     assert res.success, res.message
     assert res.solves == 0 and res.build_time == 0.0 and res.info["exact_steps"] == 400
@@ -717,7 +760,9 @@ def test_a_failed_splice_plan_is_planned_again_by_windows(monkeypatch: pytest.Mo
     from icmplan import exact
     from icmplan.planner import tracking
 
-    def lying_follow(platform: Platform, state: Any, commands: np.ndarray) -> exact.Following:
+    def lying_follow(
+        platform: Platform, state: Any, commands: np.ndarray, accel: Any = None
+    ) -> exact.Following:
         n = len(commands)
         steer = np.cumsum(np.ones((n, platform.n_wheels)), axis=0)
         return exact.Following(steer, np.zeros_like(steer), np.zeros((n, 3)), np.zeros(n, bool))

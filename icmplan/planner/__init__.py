@@ -92,8 +92,8 @@ def plan(
     """Plan a scenario offline: a ``[poses]`` task by :func:`plan_poses` (minimum time), a
     command profile by :func:`plan_commands` (tracked with the future known).
 
-    ``method``, ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` and
-    ``jerk`` (jerk-limited plans, the default) to pose tasks;
+    ``method``, ``window`` and ``lookahead`` apply to command tracking, ``max_duration`` to
+    pose tasks, ``jerk`` (jerk-limited plans, the default) to both;
     ``progress(done, total)`` is called as solves finish; ``cache`` (a directory) keeps the
     built solvers (pose tasks and command tracking) on disk for the next run. Bad input raises
     :class:`~icmplan.errors.InputError`; a plan that cannot be found is a result with
@@ -125,4 +125,5 @@ def plan(
         weights=weights,
         options=options,
         cache=cache,
+        jerk=jerk,
     )

@@ -36,9 +36,10 @@ def check_plan(
     """Independent check of a planned run; returns (problems, measured values).
 
     Always: finite arrays, zero limit violations (:func:`summarize`), the drive-motor limit
-    with the compensation term, exact execution by the wheel modules. With ``jerk`` (pose
-    plans), the steering and drive jerk within the platform's jerk limits (finite differences
-    of the rows, from rest and back to rest after the last row). Pose tasks also: the final
+    with the compensation term, exact execution by the wheel modules. The peak steering and
+    drive jerks are measured (:func:`plan_jerk`: from rest before the first row, and for pose
+    tasks back to rest after the last); with ``jerk`` they must be within the platform's jerk
+    limits. Pose tasks also: the final
     pose within 1 mm and 1 mrad of the goal (heading modulo 2·pi), at rest in the last row,
     the via poses at ``via_nodes``, every node's position ``clearance`` from each obstacle.
     """
@@ -55,8 +56,8 @@ def check_plan(
     motor = np.abs(run.wheel_speed + platform.radii * platform.comp_factors * run.steer_rate)
     if motor.size and motor.max() > lim.drive_speed * (1 + 1e-6):
         problems.append(f"drive motor limit exceeded ({motor.max():.4g} m/s)")
-    if jerk and run.n:
-        peaks = plan_jerk(run)
+    if run.n:
+        peaks = plan_jerk(run, to_rest=task is not None)
         for peak, bound, what, key in zip(
             peaks,
             (lim.steer_jerk, lim.drive_jerk),
@@ -65,7 +66,7 @@ def check_plan(
             strict=True,
         ):
             vals[key], vals[f"{key}_ratio"] = peak, peak / bound
-            if peak > bound * (1 + 1e-6):
+            if jerk and peak > bound * (1 + 1e-6):
                 problems.append(f"{what} jerk {peak:.4g} above the limit {bound:g}")
     if execution_error > EXEC_TOL:
         problems.append(f"wheel modules do not execute the plan exactly ({execution_error:.3g})")
@@ -109,11 +110,14 @@ def check_plan(
     return problems, vals
 
 
-def plan_jerk(run: Run) -> tuple[float, float]:
-    """Peak steering jerk (rad/s³) and drive jerk (m/s³) of a run that starts and ends at
-    rest: second differences of its steering rates and wheel speeds over ``dt²``, with zero
-    rate and acceleration before the first row and zero acceleration after the last."""
+def plan_jerk(run: Run, *, to_rest: bool = True) -> tuple[float, float]:
+    """Peak steering jerk (rad/s³) and drive jerk (m/s³) of a run that starts at rest: second
+    differences of its steering rates and wheel speeds over ``dt²``, with zero rate and
+    acceleration before the first row and, with ``to_rest`` (a pose plan, at rest after its
+    end), zero acceleration after the last row; without (a command plan, whose command may
+    end in motion), nothing after it."""
     steer, drive = (
-        float(np.abs(rest_to_rest_jerk(r, run.dt)).max()) for r in (run.steer_rate, run.wheel_speed)
+        float(np.abs(rest_to_rest_jerk(r, run.dt)[: None if to_rest else -1]).max())
+        for r in (run.steer_rate, run.wheel_speed)
     )
     return steer, drive

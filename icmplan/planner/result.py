@@ -113,7 +113,7 @@ class PlanResult:
             "via_error_m",
             "via_error_rad",
             "min_clearance_m",
-            "peak_steer_jerk",  # pose plans (checked), with their ratios to the limits
+            "peak_steer_jerk",  # every plan (checked unless jerk=False), with their ratios
             "peak_steer_jerk_ratio",
             "peak_wheel_jerk",
             "peak_wheel_jerk_ratio",

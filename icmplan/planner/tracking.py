@@ -23,6 +23,15 @@ Two methods (:data:`TrackMethod`):
   starts the next from the state there, warm-started from the shifted solution. The method of
   earlier releases: 15–30 times slower on long commands, and no better (notes/planner.md).
 
+**Jerk** (``jerk=True``, the default): the plan keeps the platform's steering and drive jerk
+limits too, so that the default MPC and the Ruckig smoother, which keep them, follow it exactly
+(``icmplan sim SCENARIO --reference PLAN``). Exact following then also stops where the
+command's own jumps would break them, each window's OCP has the jerk rows
+(``OCPSpec.jerk``) from the steering and drive accelerations where it starts, the splice
+points are found with the jerk included, and the independent check checks it (from rest at the
+start; the command may end in motion). ``jerk=False`` gives the plans of earlier versions,
+which carry the command's jumps over.
+
 One long solve over thousands of nodes is slower and no better: the problem is not convex, and
 a long solve lands in poorer local optima more often. A window's first guess is the wheels held
 (from rest, or continuing a window whose kept end is off the command's path: nearly feasible,
@@ -50,7 +59,7 @@ from typing import Any, Literal
 import numpy as np
 
 from icmplan.errors import InputError
-from icmplan.exact import follow, state_after
+from icmplan.exact import Following, follow, state_after, steer_accel_after
 from icmplan.kinematics import clamp_command
 from icmplan.ocp import FATROP_DEFAULTS, IPOPT_DEFAULTS, OCP, Guess, OCPResult, OCPSpec, Weights
 from icmplan.planner.cache import SolverCache, as_cache
@@ -149,6 +158,7 @@ def track_ocp(
     options: Mapping[str, Any],
     cache: SolverCache | None = None,
     solver: TrackSolver = "ipopt",
+    jerk: bool = True,
 ) -> tuple[OCP, bool]:
     """The tracking OCP of ``horizon`` nodes, its solver loaded from ``cache`` when an entry
     of this structure is there (else built, and stored); and whether it was a hit.
@@ -156,7 +166,8 @@ def track_ocp(
     Every window of a plan has this one structure (the last, short window is padded to it),
     so a plan builds one solver; its data (commands, initial wheel state, warm start) are
     parameters and the initial point. On a hit neither the ``nlpsol`` nor the symbolic OCP is
-    built: the layout comes from the stored bounds (:meth:`OCP.bounds`)."""
+    built: the layout comes from the stored bounds (:meth:`OCP.bounds`). With ``jerk`` the OCP
+    has jerk rows (``OCPSpec.jerk``), from the accelerations where the window starts."""
     global BUILDS
     if solver not in ("ipopt", "fatrop"):
         raise InputError(f"plan: unknown tracking solver {solver!r} (ipopt, fatrop)")
@@ -167,6 +178,7 @@ def track_ocp(
         solver=solver,
         options={**(_TRACK_IPOPT if solver == "ipopt" else _TRACK_FATROP), **options},
         track_floor=TRACK_FLOOR,
+        jerk=jerk,
     )
     key = ""
     if cache is not None:
@@ -247,8 +259,10 @@ class _Windows:
     """The solved windows of one plan: the tracking solvers (one per horizon, built or loaded
     on first use), the log of their solves and their totals."""
 
-    def __init__(self, platform: Platform, build: Callable[[int], tuple[OCP, bool]], n: int):
-        self.platform, self._build, self.n = platform, build, n
+    def __init__(
+        self, platform: Platform, build: Callable[[int], tuple[OCP, bool]], n: int, jerk: bool
+    ):
+        self.platform, self._build, self.n, self.jerk = platform, build, n, jerk
         self.ocps: dict[int, OCP] = {}
         self.hits: list[bool] = []
         self.log: list[dict[str, Any]] = []
@@ -263,6 +277,11 @@ class _Windows:
             self.ocps[h], hit = self._build(h)
             self.hits.append(hit)
         return self.ocps[h]
+
+    def follow(self, state: WheelState, accel: np.ndarray, cmd: np.ndarray) -> Following:
+        """Exact following of ``cmd`` from ``state`` (steering acceleration ``accel``), within
+        the jerk limits too when the plan keeps them."""
+        return follow(self.platform, state, cmd, accel if self.jerk else None)
 
     @property
     def build_s(self) -> float:
@@ -282,11 +301,13 @@ class _Windows:
         keep: int,
         horizon: int,
         *,
+        accel: np.ndarray,
         shifted: Guess | None = None,
         retry_flips: bool = True,
     ) -> OCPResult:
-        """Solve the window that starts at step ``k0`` from ``state`` (its commands padded with
-        the last one to the horizon) from the first of ``seeds`` that succeeds.
+        """Solve the window that starts at step ``k0`` from ``state`` and the steering
+        acceleration ``accel`` (its commands padded with the last one to the horizon) from the
+        first of ``seeds`` that succeeds.
 
         A wheel that reverses within the ``keep`` nodes kept is the mark of a poor local
         optimum (the wheels swing through pi from the held seed): with ``retry_flips`` the
@@ -311,7 +332,7 @@ class _Windows:
                 g = ocp.guess_hold(state, seg)
             else:
                 g = ocp.guess_from_command(state, seg)
-            res = ocp.solve(state, seg, g)
+            res = ocp.solve(state, seg, g, steer_accel=accel)
             tries += 1
             self.solve_s += res.solve_ms / 1e3
             self.iters += max(res.iterations, 0)
@@ -357,11 +378,12 @@ class _Windows:
 _Part = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _state_of(res: OCPResult, i: int) -> WheelState:
-    """The wheel state at node ``i`` of a solution."""
-    return WheelState(
+def _state_of(res: OCPResult, i: int) -> tuple[WheelState, np.ndarray]:
+    """The wheel state and the steering acceleration at node ``i`` of a solution."""
+    state = WheelState(
         res.steer[i].copy(), res.steer_rate[i].copy(), res.speed[i].copy(), res.speed_rate[i].copy()
     )
+    return state, res.steer_accel[i].copy()
 
 
 def _receding(
@@ -379,6 +401,7 @@ def _receding(
     n_windows = 1 if n <= window else math.ceil((n - window) / keep) + 1
     parts: list[_Part] = []
     guess: Guess | None = None
+    accel = np.zeros(state.steer.shape)
     k0 = 0
     while k0 < n:
         last = k0 + min(n, window) >= n
@@ -386,7 +409,7 @@ def _receding(
         # Over a long horizon from rest IPOPT handles the nearly feasible held wheels far
         # better than the command-seeded guess: that one is the last resort.
         seeds: tuple[Seed, ...] = ("shifted", "hold", "command")
-        res = wins.solve(k0, state, cmd, seeds, m, window, shifted=guess)
+        res = wins.solve(k0, state, cmd, seeds, m, window, accel=accel, shifted=guess)
         if progress is not None:
             progress(len(wins.log), n_windows)
         if not res.success:
@@ -394,14 +417,14 @@ def _receding(
         parts.append((res.steer[:m], res.speed[:m], res.icm[:m]))
         if last:
             break
-        state = _state_of(res, m - 1)
+        state, accel = _state_of(res, m - 1)
         guess = wins.ocp(window).shift(res.guess, m, tail="brake")
         k0 += m
     return parts
 
 
 def _splice_point(
-    platform: Platform, res: OCPResult, cmd: np.ndarray, k0: int, lo: int, hi: int, need: int
+    wins: _Windows, res: OCPResult, cmd: np.ndarray, k0: int, lo: int, hi: int, need: int
 ) -> int | None:
     """The fewest nodes ``m`` in ``[lo, hi]`` of a window solved from step ``k0`` after which
     exact following is within the limits for ``need`` steps (or to the end), or None."""
@@ -410,7 +433,7 @@ def _splice_point(
         ahead = min(need, n - k0 - m)
         if ahead <= 0:
             return m
-        f = follow(platform, _state_of(res, m - 1), cmd[k0 + m : k0 + m + ahead])
+        f = wins.follow(*_state_of(res, m - 1), cmd[k0 + m : k0 + m + ahead])
         if f.feasible >= ahead:
             return m
     return None
@@ -433,9 +456,10 @@ def _spliced(
     platform, n = wins.platform, wins.n
     parts: list[_Part] = []
     on_path = False  # the state is one exact following reached (or spliced back onto)
+    accel = np.zeros(state.steer.shape)  # steering acceleration at ``state``
     k = 0
     while k < n:
-        f = follow(platform, state, cmd[k:])
+        f = wins.follow(state, accel, cmd[k:])
         if f.feasible == n - k:
             parts.append((f.steer, f.speed, f.icm))
             wins.exact_steps += n - k
@@ -445,6 +469,7 @@ def _spliced(
             m = k0 - k
             parts.append((f.steer[:m], f.speed[:m], f.icm[:m]))
             wins.exact_steps += m
+            accel = steer_accel_after(platform, state, f.steer[:m])
             state = state_after(platform, state, f.steer[:m], f.speed[:m])
             on_path = True
         size = window
@@ -460,16 +485,16 @@ def _spliced(
         # whose kept end is off the command's path, the held wheels (the command-seeded guess
         # was declared infeasible there, and the previous window shifted ran to max_iter).
         seeds: tuple[Seed, ...] = ("command", "hold") if on_path else ("hold", "command")
-        res = wins.solve(k0, state, cmd, seeds, hi, size, retry_flips=False)
+        res = wins.solve(k0, state, cmd, seeds, hi, size, accel=accel, retry_flips=False)
         if progress is not None:
             progress(k0 + hi, n)
         if not res.success:
             return k0, res
         bad = k + f.feasible - k0  # the node exact following could not make
-        m_splice = _splice_point(platform, res, cmd, k0, bad + 1, hi, lookahead)
+        m_splice = _splice_point(wins, res, cmd, k0, bad + 1, hi, lookahead)
         m = hi if m_splice is None else m_splice
         parts.append((res.steer[:m], res.speed[:m], res.icm[:m]))
-        state = _state_of(res, m - 1)
+        state, accel = _state_of(res, m - 1)
         on_path = m_splice is not None
         k = k0 + m
     return parts
@@ -489,6 +514,7 @@ def plan_commands(
     options: Mapping[str, Any] | None = None,
     cache: SolverCache | str | Path | None = None,
     solver: TrackSolver | None = None,
+    jerk: bool = True,
 ) -> PlanResult:
     """Track a whole command profile with the future known (see the module docstring).
 
@@ -519,6 +545,12 @@ def plan_commands(
     solver : "ipopt", "fatrop" or None
         The NLP solver of the windows (None: :data:`TRACK_SOLVER`); ``options`` are that
         solver's.
+    jerk : bool
+        Keep the platform's steering and drive jerk limits too (the default): exact following
+        then also stops where the command's own jumps would break them, the windows have jerk
+        rows, and the plan is checked for them, so the default MPC (which keeps them) can
+        follow it exactly. False: rate and acceleration limits only (the plans of earlier
+        versions).
 
     Returns
     -------
@@ -530,7 +562,7 @@ def plan_commands(
     if chosen not in ("splice", "windows"):
         raise InputError(f"plan: unknown tracking method {chosen!r} (splice, windows)")
     args = (platform, commands, initial_steer, scenario, progress)
-    rest = (weights, options, cache, solver)
+    rest = (weights, options, cache, solver, jerk)
     res = _plan_track(*args, chosen, window, lookahead, *rest)
     if res.success or method is not None or chosen != "splice":
         return res
@@ -554,6 +586,7 @@ def _plan_track(
     options: Mapping[str, Any] | None,
     cache: SolverCache | str | Path | None,
     solver: TrackSolver | None,
+    jerk: bool,
 ) -> PlanResult:
     """:func:`plan_commands` by one method."""
     default = splice_window(platform) if method == "splice" else (WINDOW, LOOKAHEAD)
@@ -570,7 +603,9 @@ def _plan_track(
     if solver not in ("ipopt", "fatrop"):
         raise InputError(f"plan: unknown tracking solver {solver!r} (ipopt, fatrop)")
     store = as_cache(cache)
-    wins = _Windows(platform, lambda h: track_ocp(platform, h, weights, options, store, solver), n)
+    wins = _Windows(
+        platform, lambda h: track_ocp(platform, h, weights, options, store, solver, jerk), n, jerk
+    )
     state = WheelState.at_rest(platform, steer0)
     if method == "splice":
         short = lookahead + SPLICE_SHORT_KEEP if default_window else None
@@ -595,6 +630,7 @@ def _plan_track(
         "weights": asdict(weights),
         "options": options,
         "solver": solver,
+        "jerk": jerk,
     }
     res_out = _track_result(platform, out, cmd, cmd_raw, steer0, scenario, settings, wins, totals)
     res_out.info["cached"] = wins.cached
@@ -629,7 +665,7 @@ def _track_result(
         settings=settings,
         extra_meta={"plan": {"mode": "track", "windows": len(log), "solves": log}},
     )
-    probs, vals = check_plan(platform, run, execution_error=err)
+    probs, vals = check_plan(platform, run, execution_error=err, jerk=settings["jerk"])
     exact = wins.exact_steps
     info = {**vals, "log": log, "windows": len(log), "exact_steps": exact}
     totals["info"] = info
