@@ -692,6 +692,7 @@ def test_splice_follows_exactly_and_solves_only_around_the_change() -> None:
     assert s["tracking_rms"] <= win.summary()["tracking_rms"] * 1.05 + 1e-6
 
 
+@pytest.mark.integration
 def test_the_default_mpc_executes_a_default_command_plan_exactly() -> None:
     """A command plan, executed as ``icmplan sim SCENARIO --reference PLAN`` does (the default
     MPC behind the Ruckig smoother, the plan previewed): the plan keeps the jerk limits, so

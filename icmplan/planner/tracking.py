@@ -15,9 +15,9 @@ Two methods (:data:`TrackMethod`):
   the future, the plan starts turning the wheels early), and exact following takes over again at
   the first node of the window from which it is within the limits for ``lookahead`` steps; if
   there is none, the window keeps ``window − lookahead`` nodes and the next window continues
-  from there. On the bench's 300 s slalom-like command 90 % of the steps (13 456 of 15 000)
+  from there. On the bench's 300 s slalom-like command 89 % of the steps (13 366 of 15 000)
   are followed exactly, and the 11 windows at the start, the stops and the end are solved in
-  7–8 s.
+  11–12 s (jerk-limited, the default).
 * ``"windows"``: every step optimised, in overlapping windows (receding horizon with a long
   lookahead): each window of ``window`` nodes keeps its first ``window − lookahead`` nodes and
   starts the next from the state there, warm-started from the shifted solution. The method of
