@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from icmplan import Platform
-from icmplan.exact import Following, follow, state_after
+from icmplan.exact import Following, follow, state_after, steer_accel_after
 from icmplan.kinematics import clamp_command, twist_to_icm, wheel_setpoints
 from icmplan.limits import limit_excess
 from icmplan.state import WheelState
@@ -70,6 +70,16 @@ def test_state_after_takes_rates_by_finite_differences() -> None:
     np.testing.assert_allclose(st.speed_rate, 0.05 / COB.dt)
     one = state_after(COB, before, steer[:1], speed[:1])
     np.testing.assert_allclose(one.steer_rate, 0.1 / COB.dt)
+
+
+def test_steer_accel_after_is_the_last_difference_of_the_rates() -> None:
+    # From a wheel turning at 2 rad/s: rows 0.1, 0.3, 0.6 rad after 0.0 have rates 5, 10, 15
+    # rad/s at 20 ms, so the acceleration after them is 250 rad/s²; after the first row alone,
+    # (5 − 2)/dt = 150 rad/s².
+    before = WheelState(np.zeros(4), np.full(4, 2.0), np.zeros(4), np.zeros(4))
+    steer = np.array([[0.1] * 4, [0.3] * 4, [0.6] * 4])
+    np.testing.assert_allclose(steer_accel_after(COB, before, steer), 250.0)
+    np.testing.assert_allclose(steer_accel_after(COB, before, steer[:1]), 150.0)
 
 
 def test_stretch_end_is_past_the_last_excess_before_a_gap() -> None:

@@ -726,6 +726,27 @@ def test_the_default_mpc_executes_a_default_command_plan_exactly() -> None:
     np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
 
 
+def test_the_check_flags_a_command_plans_jerk_from_rest_only() -> None:
+    """A command plan's jerk is counted from rest at the start, not back to rest after its end
+    (the command may end in motion): a plan that ends accelerating passes; the jerk-free plan
+    of a sudden change is flagged with jerk=True, and only measured without."""
+    from icmplan.planner.check import check_plan
+
+    cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3), ramp=50, smooth=True)
+    loose = plan_commands(COB, cmd, initial_steer=follow_start(cmd), jerk=False)
+    assert loose.run is not None
+    probs, vals = check_plan(COB, loose.run, jerk=True)
+    assert any("steering jerk" in p for p in probs)
+    probs_off, vals_off = check_plan(COB, loose.run)
+    assert not probs_off and vals_off["peak_steer_jerk"] == vals["peak_steer_jerk"]
+    # Ending mid-ramp: back to rest after the last row would count a jerk the plan never has.
+    # (0.6 m/s along 3s² − 2s³ over 40 rows, cut at its middle: 1.1 m/s² there)
+    ramp = step_command(80, 80, (0.6, 0.0, 0.0), (0.6, 0.0, 0.0), ramp=40, smooth=True)[:20]
+    res = plan_commands(COB, ramp, initial_steer=0.0)
+    assert res.success and res.run is not None and res.solves == 0
+    assert plan_jerk(res.run, to_rest=False)[1] <= LIM.drive_jerk < plan_jerk(res.run)[1]
+
+
 def test_a_short_stretch_gets_the_short_window() -> None:
     # With the default window, a window before a stretch beyond the limits that ends soon
     # after it starts has lookahead + SPLICE_SHORT_KEEP nodes (its own solver); a long
