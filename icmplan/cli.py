@@ -600,6 +600,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.controller == "mpc":
         kw = {"solver": args.mpc_solver, "preview": preview is not None}
     controller = make_controller(args.controller, platform, **kw)
+    if plan is not None:  # the plan's angles too: it may turn the wheels at a standstill
+        from icmplan.controllers.mpc import MPCController
+
+        assert isinstance(controller, MPCController)
+        controller.set_reference_angles(np.asarray(plan.steer))
     smoother = None
     if args.smooth:
         from icmplan.smoothing import RuckigSmoother

@@ -72,7 +72,11 @@ class Following:
 
 
 def follow(
-    platform: Platform, state: WheelState, commands: np.ndarray, accel: np.ndarray | None = None
+    platform: Platform,
+    state: WheelState,
+    commands: np.ndarray,
+    accel: np.ndarray | None = None,
+    angles: np.ndarray | None = None,
 ) -> Following:
     """The setpoints that make the wheels follow ``commands`` exactly from ``state``.
 
@@ -96,6 +100,10 @@ def follow(
         The wheels' steering accelerations before the first step, rad/s²: when given, a row
         whose steering jerk (from these) or drive jerk (from ``state.speed_rate``) exceeds its
         limit is beyond a limit too.
+    angles : ndarray, shape (n, W), optional
+        A plan's steering angles at these steps: where a wheel's axis does not move, its angle
+        is the plan's instead of the previous one (any angle agrees with a standstill, and a
+        plan may turn its wheels there: its twist does not show it).
     """
     cmd = np.asarray(commands, dtype=float).reshape(-1, 3)
     n = cmd.shape[0]
@@ -109,6 +117,8 @@ def follow(
     held = np.where(
         last >= 0, np.take_along_axis(np.asarray(s0), np.maximum(last, 0), 0), state.steer
     )
+    if angles is not None:
+        held = np.where(moving, held, np.asarray(angles, dtype=float).reshape(n, -1))
     steer = np.unwrap(np.vstack([state.steer, held]), period=np.pi, axis=0)[1:]
     _, speed = wheel_setpoints(platform, icm, steer)
     speed = np.asarray(speed, dtype=float)

@@ -168,17 +168,20 @@ def jerk_time(d: float, speed: float, accel: float, jerk: float) -> float:
 
 def _executed(p: Platform, label: str, res: PlanResult) -> None:
     """The plan run as ``icmplan sim TASK --reference PLAN`` runs it (the default MPC with the
-    plan previewed, Ruckig on, the default budget): how far from the plan's end it stops."""
+    plan's twist previewed and its angles given, Ruckig on, the default budget): how far from
+    the plan's end it stops."""
     from icmplan.planner import reference
     from icmplan.smoothing import RuckigSmoother
 
     if res.run is None:
         return
     ref = reference(res.run)
+    mpc = make_controller("mpc", p, preview=True)
+    mpc.set_reference_angles(res.run.steer)  # as the CLI does
     run = simulate(
         p,
         ref.commands,
-        make_controller("mpc", p, preview=True),
+        mpc,
         initial_steer=ref.initial_steer,
         smoother=RuckigSmoother(p),
         preview=ref.commands,

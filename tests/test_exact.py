@@ -72,6 +72,23 @@ def test_state_after_takes_rates_by_finite_differences() -> None:
     np.testing.assert_allclose(one.steer_rate, 0.1 / COB.dt)
 
 
+def test_a_plans_angles_are_taken_where_the_wheels_stand_still() -> None:
+    # At a standstill any angle agrees with the command: without angles the wheels hold;
+    # with a plan's angles they turn as the plan does there, and where the base moves the
+    # command's ICM decides (on the branch nearest the plan's last angle).
+    cmd = np.zeros((6, 3))
+    cmd[3:] = (0.0, 0.2, 0.0)  # sideways from row 3
+    plan = np.zeros((6, 4))
+    plan[:3] = np.array([0.4, 0.8, 1.2])[:, None]
+    held = follow(COB, WheelState.at_rest(COB), cmd)
+    np.testing.assert_allclose(held.steer[:3], 0.0)
+    turned = follow(COB, WheelState.at_rest(COB), cmd, angles=plan)
+    np.testing.assert_allclose(turned.steer[:3], plan[:3])
+    np.testing.assert_allclose(turned.steer[3:], np.pi / 2)
+    np.testing.assert_allclose(held.steer[3:], np.pi / 2)
+    assert held.over[3] and turned.over[3]  # 1.2 -> pi/2 in one step, from a standstill
+
+
 def test_steer_accel_after_is_the_last_difference_of_the_rates() -> None:
     # From a wheel turning at 2 rad/s: rows 0.1, 0.3, 0.6 rad after 0.0 have rates 5, 10, 15
     # rad/s at 20 ms, so the acceleration after them is 250 rad/s²; after the first row alone,

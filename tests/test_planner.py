@@ -747,6 +747,47 @@ def test_the_check_flags_a_command_plans_jerk_from_rest_only() -> None:
     assert plan_jerk(res.run, to_rest=False)[1] <= LIM.drive_jerk < plan_jerk(res.run)[1]
 
 
+@pytest.mark.integration
+def test_the_mpc_follows_a_plan_that_steers_at_a_standstill_with_its_angles() -> None:
+    """A plan that turns the wheels before the base moves (19 steps of zero twist): the twist
+    alone does not say where they turn to, so the MPC given only the plan's twist lags it.
+    With the plan's angles too (``set_reference_angles``, what ``icmplan sim --reference``
+    does) it follows the plan exactly, standstill included."""
+    from icmplan.controllers import make_controller
+    from icmplan.sim import simulate
+    from icmplan.smoothing import RuckigSmoother
+
+    cmd = np.zeros((150, 3))
+    cmd[20:] = step_command(130, 130, (0.0, 0.3, 0.0), (0.0, 0.3, 0.0), ramp=50, smooth=True)
+    res = plan_commands(COB, cmd, initial_steer=0.0)
+    assert res.success and res.run is not None
+    still = (np.abs(res.run.twist).max(axis=1) < 1e-9) & (
+        np.abs(res.run.steer_rate).max(axis=1) > 0.1
+    )
+    assert still.sum() > 10
+    ref = reference(res.run)
+    runs = {}
+    for angles in (False, True):
+        mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
+        if angles:
+            mpc.set_reference_angles(res.run.steer)
+        runs[angles] = simulate(
+            COB,
+            ref.commands,
+            mpc,
+            initial_steer=ref.initial_steer,
+            smoother=RuckigSmoother(COB),
+            preview=ref.commands,
+        )
+    assert np.abs(runs[False].steer - res.run.steer).max() > 0.1
+    run = runs[True]
+    np.testing.assert_allclose(run.steer, res.run.steer, atol=1e-6)
+    assert summarize(run)["tracking_rms"] < 1e-9
+    np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
+    with pytest.raises(InputError, match="reference angles"):
+        mpc.set_reference_angles(np.zeros((5, 3)))
+
+
 def test_a_short_stretch_gets_the_short_window() -> None:
     # With the default window, a window before a stretch beyond the limits that ends soon
     # after it starts has lookahead + SPLICE_SHORT_KEEP nodes (its own solver); a long

@@ -315,6 +315,7 @@ class MPCController:
         # long solve ahead on the plan, _solve_ahead).
         self._late: tuple[Future[OCPResult], int, WheelState, int] | None = None
         self._returned = 0.0  # perf_counter when the last step returned
+        self._angles: np.ndarray | None = None  # a plan's steering angles (set_reference_angles)
         self._clear()
         self._warm_up()
 
@@ -350,6 +351,32 @@ class MPCController:
         self._on_plan = 0  # consecutive steps that sent the last plan's nodes
 
     # ------------------------------------------------------------------ interface
+    def set_reference_angles(self, steer: np.ndarray | None) -> None:
+        """Follow a plan's steering angles too (``icmplan sim --reference``): ``steer`` (n, W),
+        rad, row k at ``t = k·dt``, or None. Exact following (:meth:`_exact`) then takes the
+        plan's angle wherever the previewed twist leaves a wheel's angle free (a standstill,
+        or the ICM on its steering axis) instead of holding the last one: a plan may turn
+        its wheels at a standstill, and its twist does not show it. Beyond the last row the
+        last angles are held. They stay set for later runs (``reset``) until set to None."""
+        if steer is None:
+            self._angles = None
+            return
+        a = np.asarray(steer, dtype=float)
+        if a.ndim != 2 or a.shape[1] != self.platform.n_wheels or not np.all(np.isfinite(a)):
+            raise InputError(
+                f"reference angles must be finite, shape (n, {self.platform.n_wheels}), "
+                f"got {a.shape}"
+            )
+        self._angles = a.copy()
+
+    def _angles_ahead(self, t: float, n: int) -> np.ndarray | None:
+        """The reference angles of the ``n`` steps from ``t`` (None without a reference)."""
+        if self._angles is None or len(self._angles) == 0:
+            return None
+        k = max(0, round(t / self.platform.dt))
+        rows = self._angles[min(k, len(self._angles) - 1) : k + n]
+        return np.vstack([rows, np.repeat(rows[-1:], n - len(rows), 0)])
+
     def reset(self, state: WheelState) -> None:
         """Start a run from ``state``; the first solve is soft unless the wheels stand still
         at angles that agree on an ICM."""
@@ -399,7 +426,7 @@ class MPCController:
 
         def follow_exactly() -> None:
             if self.config.exact:
-                exact[0] = self._exact(ahead, state, acc)
+                exact[0] = self._exact(ahead, state, acc, self._angles_ahead(t, len(ahead)))
 
         if self._late is not None:
             reason = "budget: the previous solve is still running"
@@ -876,7 +903,13 @@ class MPCController:
                 return turn, True
         return self.ocp.guess_hold(state, cmds), False
 
-    def _exact(self, ahead: np.ndarray, state: WheelState, acc0: np.ndarray) -> _Plan | None:
+    def _exact(
+        self,
+        ahead: np.ndarray,
+        state: WheelState,
+        acc0: np.ndarray,
+        angles: np.ndarray | None = None,
+    ) -> _Plan | None:
         """The plan that follows the predicted (or previewed) commands ``ahead`` exactly from
         ``state`` (their ICMs' angles on the branch nearest the measured ones,
         :func:`icmplan.exact.follow`); None unless it is feasible. Its first node answers the
@@ -893,9 +926,10 @@ class MPCController:
 
         ``ahead`` is the command itself, not the deadband's zero: a ramp from rest that the
         wheels can follow exactly is answered from its first step, noise at zero mostly
-        cannot be."""
+        cannot be. ``angles`` (a plan's, :meth:`set_reference_angles`) are taken where the
+        commands leave a wheel's angle free."""
         jerk = self.ocp.spec.jerk
-        f = follow(self.platform, state, ahead, acc0 if jerk else None)
+        f = follow(self.platform, state, ahead, acc0 if jerk else None, angles)
         if f.over.any() or not (np.all(np.isfinite(f.steer)) and np.all(np.isfinite(f.speed))):
             return None
         if jerk:
