@@ -89,6 +89,30 @@ def step_command(
     return cmd
 
 
+def execute(plan: Any, angles: bool = True) -> tuple[Any, Any]:
+    """The plan ``plan`` (a run) executed as ``icmplan sim --reference`` does: the default MPC
+    behind the Ruckig smoother, the plan's twist previewed and (``angles``) its steering angles
+    given, with an unlimited budget (a late solve on a busy machine cannot interfere); the
+    run in the plan's frame, and the MPC."""
+    from icmplan.controllers import make_controller
+    from icmplan.sim import simulate
+    from icmplan.smoothing import RuckigSmoother
+
+    ref = reference(plan)
+    mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
+    if angles:
+        mpc.set_reference_angles(plan.steer)
+    run = simulate(
+        COB,
+        ref.commands,
+        mpc,
+        initial_steer=ref.initial_steer,
+        smoother=RuckigSmoother(COB),
+        preview=ref.commands,
+    )
+    return ref.place(run), mpc
+
+
 def assert_valid_pose_plan(res: PlanResult, t: PoseTask, jerk: bool = True) -> None:
     """The contract: goal within 1 mm / 1 mrad, at rest, zero violations, exact execution,
     and (``jerk``, the default plans) the jerk limits from rest to rest."""
@@ -467,26 +491,12 @@ def test_the_default_mpc_executes_a_default_plan_exactly() -> None:
     it.) The plan reaches the drive-speed limit and brakes from it at the jerk limit: the
     MPC's continuous room-to-brake test a·|a|/(2J) rejected that (tracking 0.016 m/s here).
     The budget is unlimited so that a late solve on a busy machine cannot interfere."""
-    from icmplan.controllers import make_controller
-    from icmplan.sim import simulate
-    from icmplan.smoothing import RuckigSmoother
-
     t = task((1.0, 0.3, 0.8))  # far enough to reach the drive-speed limit
     res = plan_poses(COB, t, initial_steer=0.0)
     assert_valid_pose_plan(res, t)
     assert res.run is not None
     assert summarize(res.run)["peak_wheel_speed_ratio"] > 0.99
-    ref = reference(res.run)
-    mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
-    run = simulate(
-        COB,
-        ref.commands,
-        mpc,
-        initial_steer=ref.initial_steer,
-        smoother=RuckigSmoother(COB),
-        preview=ref.commands,
-    )
-    run = ref.place(run)
+    run, _ = execute(res.run)
     assert np.all(run.mode == 0)
     assert summarize(run)["tracking_rms"] < 1e-9
     np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
@@ -700,10 +710,6 @@ def test_the_default_mpc_executes_a_default_command_plan_exactly() -> None:
     the plan without jerk rows has 8.9 times the steering jerk limit, and the same MPC tracked
     that plan to 0.0067 m/s and ended 0.7 mm from its end. The budget is unlimited so that a
     late solve on a busy machine cannot interfere."""
-    from icmplan.controllers import make_controller
-    from icmplan.sim import simulate
-    from icmplan.smoothing import RuckigSmoother
-
     cmd = step_command(150, 70, (0.3, 0.0, 0.3), (0.2, 0.1, -0.3), ramp=50, smooth=True)
     res = plan_commands(COB, cmd, initial_steer=follow_start(cmd))
     assert res.success and res.run is not None
@@ -711,16 +717,7 @@ def test_the_default_mpc_executes_a_default_command_plan_exactly() -> None:
     assert s["peak_steer_jerk_ratio"] <= 1 + 1e-6 and s["peak_wheel_jerk_ratio"] <= 1 + 1e-6
     loose = plan_commands(COB, cmd, initial_steer=follow_start(cmd), jerk=False)
     assert loose.summary()["peak_steer_jerk_ratio"] > 2
-    ref = reference(res.run)
-    mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
-    run = simulate(
-        COB,
-        ref.commands,
-        mpc,
-        initial_steer=ref.initial_steer,
-        smoother=RuckigSmoother(COB),
-        preview=ref.commands,
-    )
+    run, _ = execute(res.run)
     assert np.all(run.mode == 0)
     assert summarize(run)["tracking_rms"] < 1e-9
     np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
@@ -753,10 +750,6 @@ def test_the_mpc_follows_a_plan_that_steers_at_a_standstill_with_its_angles() ->
     alone does not say where they turn to, so the MPC given only the plan's twist lags it.
     With the plan's angles too (``set_reference_angles``, what ``icmplan sim --reference``
     does) it follows the plan exactly, standstill included."""
-    from icmplan.controllers import make_controller
-    from icmplan.sim import simulate
-    from icmplan.smoothing import RuckigSmoother
-
     cmd = np.zeros((150, 3))
     cmd[20:] = step_command(130, 130, (0.0, 0.3, 0.0), (0.0, 0.3, 0.0), ramp=50, smooth=True)
     res = plan_commands(COB, cmd, initial_steer=0.0)
@@ -765,22 +758,9 @@ def test_the_mpc_follows_a_plan_that_steers_at_a_standstill_with_its_angles() ->
         np.abs(res.run.steer_rate).max(axis=1) > 0.1
     )
     assert still.sum() > 10
-    ref = reference(res.run)
-    runs = {}
-    for angles in (False, True):
-        mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
-        if angles:
-            mpc.set_reference_angles(res.run.steer)
-        runs[angles] = simulate(
-            COB,
-            ref.commands,
-            mpc,
-            initial_steer=ref.initial_steer,
-            smoother=RuckigSmoother(COB),
-            preview=ref.commands,
-        )
-    assert np.abs(runs[False].steer - res.run.steer).max() > 0.1
-    run = runs[True]
+    twist_only, _ = execute(res.run, angles=False)
+    assert np.abs(twist_only.steer - res.run.steer).max() > 0.1
+    run, mpc = execute(res.run)
     np.testing.assert_allclose(run.steer, res.run.steer, atol=1e-6)
     assert summarize(run)["tracking_rms"] < 1e-9
     np.testing.assert_allclose(run.pose[-1], res.run.pose[-1], atol=1e-6)
