@@ -665,7 +665,7 @@ def _track_result(
         settings=settings,
         extra_meta={"plan": {"mode": "track", "windows": len(log), "solves": log}},
     )
-    probs, vals = check_plan(platform, run, execution_error=err, jerk=settings["jerk"])
+    probs, vals = check_plan(platform, run, execution_error=err, jerk=wins.jerk)
     exact = wins.exact_steps
     info = {**vals, "log": log, "windows": len(log), "exact_steps": exact}
     totals["info"] = info
