@@ -53,8 +53,9 @@ POSE_WEIGHTS = Weights(
 #: instead of 148, ~10 % less CPU, the same plans, but a bisection plan then executed to
 #: 3e-9 instead of < 1e-9), ``mu_strategy="monotone"`` and ``hessian_approximation=
 #: "limited-memory"`` (no convergence in 150 iterations: bisection, 25x slower), other MUMPS
-#: orderings (the same time per iteration), looser tolerances for the coarse solve (fewer
-#: iterations there, more in the solve on the final grid).
+#: orderings (the same time per iteration; with the jerk rows, AMF 602 iterations against 263
+#: and AMD 312: p2p_park no faster, nineteenth session), looser tolerances for the coarse
+#: solve (fewer iterations there, more in the solve on the final grid).
 _PLAN_IPOPT: Mapping[str, Any] = {
     "warm_start_init_point": "no",
     "max_iter": 150,

@@ -129,7 +129,16 @@ TRACK_WEIGHTS = Weights(
 #: primal point). Warm starts with the multipliers and ``mu_init`` 1e-4 halved the iterations
 #: of the easy windows but made windows at the stops land in poorer local optima (300 s bench
 #: command: RMS 0.0037 vs 0.0026 at 350/150; ``notes/planner.md``), so they are off.
-_TRACK_IPOPT: Mapping[str, Any] = {"max_iter": 1000, "warm_start_init_point": "no"}
+#: MUMPS orders the windows' KKT matrices by approximate minimum fill (AMF, ICNTL(7) = 2)
+#: instead of its automatic choice: the same iterations and plans, a quarter to a half less
+#: solving (bundled scenarios 0.52-0.97x on Care-O-bot 3, the bench's 10 s command 0.55x;
+#: nineteenth session). The pose NLP keeps the automatic choice: AMF took 602 iterations
+#: there against 263 (``_PLAN_IPOPT``), and the MPC's 20-node solves gained nothing.
+_TRACK_IPOPT: Mapping[str, Any] = {
+    "max_iter": 1000,
+    "warm_start_init_point": "no",
+    "mumps_pivot_order": 2,
+}
 #: IPOPT options of the splice method's windows, over ``_TRACK_IPOPT``: they start from the
 #: command-seeded guess, close to the optimum away from the few infeasible steps, where
 #: Fiacco-McCormick's monotone barrier takes fewer and cheaper iterations than the adaptive
