@@ -768,6 +768,30 @@ def test_the_mpc_follows_a_plan_that_steers_at_a_standstill_with_its_angles() ->
         mpc.set_reference_angles(np.zeros((5, 3)))
 
 
+def test_the_mpc_follows_a_plan_that_ends_steering_to_its_last_row() -> None:
+    """A plan that ends with its wheels turning at 1 rad/s (here the exact following of a
+    command whose direction turns; no solve): past its end the preview holds its last twist,
+    which the wheels cannot follow from there (they would stop turning within a step). Given
+    the plan's angles, the MPC knows where the plan ends and follows it exactly to its last
+    row; with its twist only it hands the last 19 steps to the optimiser."""
+    n = 120
+    k = np.arange(n)
+    s = np.clip(k / 50.0, 0.0, 1.0)
+    q = np.clip((k - 50) / 50.0, 0.0, 1.0)
+    heading = np.cumsum(3 * q**2 - 2 * q**3) * DT  # turning at up to 1 rad/s
+    speed = 0.3 * (3 * s**2 - 2 * s**3)
+    cmd = np.column_stack([speed * np.cos(heading), speed * np.sin(heading), np.zeros(n)])
+    res = plan_commands(COB, cmd, initial_steer=0.0)
+    assert res.success and res.solves == 0 and res.run is not None
+    assert np.abs(res.run.steer_rate[-1]).min() > 0.9
+    run, _ = execute(res.run)
+    np.testing.assert_allclose(run.steer, res.run.steer, atol=1e-9)
+    assert summarize(run)["tracking_rms"] < 1e-9
+    twist_only, _ = execute(res.run, angles=False)
+    off = np.abs(twist_only.steer - res.run.steer).max(axis=1) > 1e-6
+    assert not off[:100].any() and off[-10:].all()
+
+
 def test_a_short_stretch_gets_the_short_window() -> None:
     # With the default window, a window before a stretch beyond the limits that ends soon
     # after it starts has lookahead + SPLICE_SHORT_KEEP nodes (its own solver); a long

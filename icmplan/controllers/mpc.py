@@ -357,7 +357,9 @@ class MPCController:
         plan's angle wherever the previewed twist leaves a wheel's angle free (a standstill,
         or the ICM on its steering axis) instead of holding the last one: a plan may turn
         its wheels at a standstill, and its twist does not show it. Beyond the last row the
-        last angles are held. They stay set for later runs (``reset``) until set to None."""
+        last angles are held, and until the plan's end only its own rows are followed
+        exactly (:meth:`_reference_rows`). They stay set for later runs (``reset``) until set
+        to None."""
         if steer is None:
             self._angles = None
             return
@@ -376,6 +378,21 @@ class MPCController:
         k = max(0, round(t / self.platform.dt))
         rows = self._angles[min(k, len(self._angles) - 1) : k + n]
         return np.vstack([rows, np.repeat(rows[-1:], n - len(rows), 0)])
+
+    def _reference_rows(self, t: float, n: int) -> int:
+        """How many of the ``n`` steps from ``t`` the reference plan still has: ``n`` without
+        one, or from its end on.
+
+        Past a plan's last row the preview repeats it, a twist held that the wheels
+        need not be able to follow from where the plan leaves them (a plan may end in
+        motion: noise_zero's ends steering, and holding its last twist would stop the wheels
+        within a step). Exact following of the plan's own rows is what executes it, so
+        only they are checked (the last 19 steps of noise_zero's plan went to the optimiser
+        and the run ended 0.28 mm from the plan's end)."""
+        if self._angles is None or len(self._angles) == 0:
+            return n
+        left = len(self._angles) - max(0, round(t / self.platform.dt))
+        return min(n, left) if left > 0 else n
 
     def reset(self, state: WheelState) -> None:
         """Start a run from ``state``; the first solve is soft unless the wheels stand still
@@ -426,7 +443,10 @@ class MPCController:
 
         def follow_exactly() -> None:
             if self.config.exact:
-                exact[0] = self._exact(ahead, state, acc, self._angles_ahead(t, len(ahead)))
+                m = len(ahead)
+                exact[0] = self._exact(
+                    ahead, state, acc, self._angles_ahead(t, m), self._reference_rows(t, m)
+                )
 
         if self._late is not None:
             reason = "budget: the previous solve is still running"
@@ -909,6 +929,7 @@ class MPCController:
         state: WheelState,
         acc0: np.ndarray,
         angles: np.ndarray | None = None,
+        rows: int | None = None,
     ) -> _Plan | None:
         """The plan that follows the predicted (or previewed) commands ``ahead`` exactly from
         ``state`` (their ICMs' angles on the branch nearest the measured ones,
@@ -927,12 +948,17 @@ class MPCController:
         ``ahead`` is the command itself, not the deadband's zero: a ramp from rest that the
         wheels can follow exactly is answered from its first step, noise at zero mostly
         cannot be. ``angles`` (a plan's, :meth:`set_reference_angles`) are taken where the
-        commands leave a wheel's angle free."""
+        commands leave a wheel's angle free. With ``rows`` less than the horizon (a plan that
+        ends within it) only the leading ``rows`` are checked, and no room to brake after
+        them: the plan ends there."""
         jerk = self.ocp.spec.jerk
+        m = len(ahead) if rows is None else rows
         f = follow(self.platform, state, ahead, acc0 if jerk else None, angles)
-        if f.over.any() or not (np.all(np.isfinite(f.steer)) and np.all(np.isfinite(f.speed))):
+        if f.over[:m].any() or not (
+            np.all(np.isfinite(f.steer[:m])) and np.all(np.isfinite(f.speed[:m]))
+        ):
             return None
-        if jerk:
+        if jerk and m == len(ahead):
             lim, dt = self.platform.limits, self.platform.dt
             # The last two rates (a row before the state makes its rate the first difference).
             s = np.vstack([state.steer - dt * state.steer_rate, state.steer, f.steer])
