@@ -357,9 +357,9 @@ class MPCController:
         plan's angle wherever the previewed twist leaves a wheel's angle free (a standstill,
         or the ICM on its steering axis) instead of holding the last one: a plan may turn
         its wheels at a standstill, and its twist does not show it. Beyond the last row the
-        last angles are held, and until the plan's end only its own rows are followed
-        exactly (:meth:`_reference_rows`). They stay set for later runs (``reset``) until set
-        to None."""
+        last angles are held; exact following near the plan's end is checked on the plan's
+        own rows only (:meth:`_reference_rows`). They stay set for later runs (``reset``)
+        until set to None."""
         if steer is None:
             self._angles = None
             return
@@ -383,12 +383,12 @@ class MPCController:
         """How many of the ``n`` steps from ``t`` the reference plan still has: ``n`` without
         one, or from its end on.
 
-        Past a plan's last row the preview repeats it, a twist held that the wheels
-        need not be able to follow from where the plan leaves them (a plan may end in
-        motion: noise_zero's ends steering, and holding its last twist would stop the wheels
-        within a step). Exact following of the plan's own rows is what executes it, so
-        only they are checked (the last 19 steps of noise_zero's plan went to the optimiser
-        and the run ended 0.28 mm from the plan's end)."""
+        Past a plan's last row the preview holds its last twist, which the wheels need not
+        be able to follow from where the plan leaves them: a plan may end in motion
+        (noise_zero's ends with its wheels turning, and the held twist would stop them within
+        a step). Following the plan's own rows exactly is what executes it, so only they are
+        checked (before, the last 19 steps of noise_zero's plan went to the optimiser and the
+        run ended 0.28 mm from the plan's end)."""
         if self._angles is None or len(self._angles) == 0:
             return n
         left = len(self._angles) - max(0, round(t / self.platform.dt))
