@@ -784,9 +784,13 @@ def test_the_mpc_follows_a_plan_that_ends_steering_to_its_last_row() -> None:
     res = plan_commands(COB, cmd, initial_steer=0.0)
     assert res.success and res.solves == 0 and res.run is not None
     assert np.abs(res.run.steer_rate[-1]).min() > 0.9
-    run, _ = execute(res.run)
+    run, mpc = execute(res.run)
     np.testing.assert_allclose(run.steer, res.run.steer, atol=1e-9)
     assert summarize(run)["tracking_rms"] < 1e-9
+    # The rows checked: the whole horizon within the plan, what is left near its end, the
+    # whole horizon again past it (a longer command: the plan no longer says anything).
+    rows = [mpc._reference_rows(k * DT, 20) for k in (0, 100, 101, 119, 120, 200)]
+    assert rows == [20, 20, 19, 1, 20, 20]
     twist_only, _ = execute(res.run, angles=False)
     off = np.abs(twist_only.steer - res.run.steer).max(axis=1) > 1e-6
     assert not off[:100].any() and off[-10:].all()
