@@ -130,9 +130,9 @@ TRACK_WEIGHTS = Weights(
 #: of the easy windows but made windows at the stops land in poorer local optima (300 s bench
 #: command: RMS 0.0037 vs 0.0026 at 350/150; ``notes/planner.md``), so they are off.
 #: MUMPS orders the windows' KKT matrices by approximate minimum fill (AMF, ICNTL(7) = 2)
-#: instead of its automatic choice: the same iterations and plans, a quarter to a half less
-#: solving (bundled scenarios 0.52-0.97x on Care-O-bot 3, the bench's 10 s command 0.55x;
-#: nineteenth session). The pose NLP keeps the automatic choice: AMF took 602 iterations
+#: instead of its automatic choice: the same iterations and plans, up to half the solving
+#: time (bundled scenarios 0.52-0.97x on Care-O-bot 3, the bench's 10 s command 0.55x, 300 s
+#: 0.89x; nineteenth session). The pose NLP keeps the automatic choice: AMF took 602 iterations
 #: there against 263 (``_PLAN_IPOPT``), and the MPC's 20-node solves gained nothing.
 _TRACK_IPOPT: Mapping[str, Any] = {
     "max_iter": 1000,
