@@ -789,7 +789,7 @@ def test_the_mpc_follows_a_plan_that_ends_steering_to_its_last_row() -> None:
     assert summarize(run)["tracking_rms"] < 1e-9
     # The rows checked: the whole horizon within the plan, what is left near its end, the
     # whole horizon again past it (a longer command: the plan no longer says anything).
-    rows = [mpc._reference_rows(k * DT, 20) for k in (0, 100, 101, 119, 120, 200)]
+    rows = [mpc._reference_rows(i * DT, 20) for i in (0, 100, 101, 119, 120, 200)]
     assert rows == [20, 20, 19, 1, 20, 20]
     twist_only, _ = execute(res.run, angles=False)
     off = np.abs(twist_only.steer - res.run.steer).max(axis=1) > 1e-6
