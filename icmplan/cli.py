@@ -596,15 +596,13 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         _, commands = scenario.sample(platform.dt)
         if args.preview:
             preview = commands
-    kw: dict[str, Any] = {}
-    if args.controller == "mpc":
-        kw = {"solver": args.mpc_solver, "preview": preview is not None}
-    controller = make_controller(args.controller, platform, **kw)
-    if plan is not None:  # the plan's angles too: it may turn the wheels at a standstill
-        from icmplan.controllers.mpc import MPCController
-
-        assert isinstance(controller, MPCController)
-        controller.set_reference_angles(np.asarray(plan.steer))
+    if ref is None:
+        kw: dict[str, Any] = {}
+        if args.controller == "mpc":
+            kw = {"solver": args.mpc_solver, "preview": preview is not None}
+        controller = make_controller(args.controller, platform, **kw)
+    else:  # the MPC with the plan's twist previewed and its angles given
+        controller = ref.controller(platform, solver=args.mpc_solver)
     smoother = None
     if args.smooth:
         from icmplan.smoothing import RuckigSmoother

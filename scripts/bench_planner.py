@@ -176,12 +176,10 @@ def _executed(p: Platform, label: str, res: PlanResult) -> None:
     if res.run is None:
         return
     ref = reference(res.run)
-    mpc = make_controller("mpc", p, preview=True)
-    mpc.set_reference_angles(res.run.steer)  # as the CLI does
     run = simulate(
         p,
         ref.commands,
-        mpc,
+        ref.controller(p),
         initial_steer=ref.initial_steer,
         smoother=RuckigSmoother(p),
         preview=ref.commands,

@@ -94,14 +94,13 @@ def execute(plan: Any, angles: bool = True) -> tuple[Any, Any]:
     behind the Ruckig smoother, the plan's twist previewed and (``angles``) its steering angles
     given, with an unlimited budget (a late solve on a busy machine cannot interfere); the
     run in the plan's frame, and the MPC."""
-    from icmplan.controllers import make_controller
     from icmplan.sim import simulate
     from icmplan.smoothing import RuckigSmoother
 
     ref = reference(plan)
-    mpc = make_controller("mpc", COB, preview=True, budget_ms=1e6)
-    if angles:
-        mpc.set_reference_angles(plan.steer)
+    mpc = ref.controller(COB, budget_ms=1e6)
+    if not angles:
+        mpc.set_reference_angles(None)
     run = simulate(
         COB,
         ref.commands,
@@ -789,7 +788,7 @@ def test_the_mpc_follows_a_plan_that_ends_steering_to_its_last_row() -> None:
     assert summarize(run)["tracking_rms"] < 1e-9
     # The rows checked: the whole horizon within the plan, what is left near its end, the
     # whole horizon again past it (a longer command: the plan no longer says anything).
-    rows = [mpc._reference_rows(i * DT, 20) for i in (0, 100, 101, 119, 120, 200)]
+    rows = [mpc._reference_ahead(i * DT, 20)[1] for i in (0, 100, 101, 119, 120, 200)]
     assert rows == [20, 20, 19, 1, 20, 20]
     twist_only, _ = execute(res.run, angles=False)
     off = np.abs(twist_only.steer - res.run.steer).max(axis=1) > 1e-6

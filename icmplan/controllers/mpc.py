@@ -358,7 +358,7 @@ class MPCController:
         or the ICM on its steering axis) instead of holding the last one: a plan may turn
         its wheels at a standstill, and its twist does not show it. Beyond the last row the
         last angles are held; exact following near the plan's end is checked on the plan's
-        own rows only (:meth:`_reference_rows`). They stay set for later runs (``reset``)
+        own rows only (:meth:`_reference_ahead`). They stay set for later runs (``reset``)
         until set to None."""
         if steer is None:
             self._angles = None
@@ -371,28 +371,23 @@ class MPCController:
             )
         self._angles = a.copy()
 
-    def _angles_ahead(self, t: float, n: int) -> np.ndarray | None:
-        """The reference angles of the ``n`` steps from ``t`` (None without a reference)."""
+    def _reference_ahead(self, t: float, n: int) -> tuple[np.ndarray | None, int]:
+        """The reference angles of the ``n`` steps from ``t`` (the last row held past the
+        plan's end; None without a reference), and how many of those steps the plan still
+        has (``n`` without one, or from its end on).
+
+        Past a plan's last row the preview holds its last twist, which the wheels need not be
+        able to follow from where the plan leaves them: a plan may end in motion (its wheels
+        turning, which the held twist would stop within a step). Following the plan's own
+        rows exactly is what executes it, so only they are checked (``notes/planner.md``,
+        nineteenth session)."""
         if self._angles is None or len(self._angles) == 0:
-            return None
+            return None, n
         k = max(0, round(t / self.platform.dt))
         rows = self._angles[min(k, len(self._angles) - 1) : k + n]
-        return np.vstack([rows, np.repeat(rows[-1:], n - len(rows), 0)])
-
-    def _reference_rows(self, t: float, n: int) -> int:
-        """How many of the ``n`` steps from ``t`` the reference plan still has: ``n`` without
-        one, or from its end on.
-
-        Past a plan's last row the preview holds its last twist, which the wheels need not
-        be able to follow from where the plan leaves them: a plan may end in motion
-        (noise_zero's ends with its wheels turning, and the held twist would stop them within
-        a step). Following the plan's own rows exactly is what executes it, so only they are
-        checked (before, the last 19 steps of noise_zero's plan went to the optimiser and the
-        run ended 0.28 mm from the plan's end)."""
-        if self._angles is None or len(self._angles) == 0:
-            return n
-        left = len(self._angles) - max(0, round(t / self.platform.dt))
-        return min(n, left) if left > 0 else n
+        left = len(self._angles) - k
+        angles = np.vstack([rows, np.repeat(rows[-1:], n - len(rows), 0)])
+        return angles, min(n, left) if left > 0 else n
 
     def reset(self, state: WheelState) -> None:
         """Start a run from ``state``; the first solve is soft unless the wheels stand still
@@ -443,10 +438,8 @@ class MPCController:
 
         def follow_exactly() -> None:
             if self.config.exact:
-                m = len(ahead)
-                exact[0] = self._exact(
-                    ahead, state, acc, self._angles_ahead(t, m), self._reference_rows(t, m)
-                )
+                angles, rows = self._reference_ahead(t, len(ahead))
+                exact[0] = self._exact(ahead, state, acc, angles, rows)
 
         if self._late is not None:
             reason = "budget: the previous solve is still running"

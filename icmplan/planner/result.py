@@ -6,7 +6,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -14,6 +14,9 @@ from icmplan.kinematics import clamp_command
 from icmplan.platform import Platform
 from icmplan.runfile import Run, summarize
 from icmplan.sim import WheelModules, record_run
+
+if TYPE_CHECKING:
+    from icmplan.controllers.mpc import MPCController
 
 __all__ = [
     "PlanMode",
@@ -149,11 +152,29 @@ class Reference:
         Steering angles before the first step (the plan may have chosen them), rad.
     start_pose : ndarray, shape (3,)
         World pose the plan starts from (the simulator starts at the origin), m, m, rad.
+    steer : ndarray, shape (n, W)
+        The plan's steering angles per control step, rad: the twist does not show where a
+        plan turns its wheels at a standstill.
     """
 
     commands: np.ndarray
     initial_steer: np.ndarray
     start_pose: np.ndarray
+    steer: np.ndarray
+
+    def controller(self, platform: Platform, **settings: Any) -> MPCController:
+        """The MPC that executes the plan, as ``icmplan sim --reference`` runs it: the plan's
+        twist previewed (pass :attr:`commands` as ``simulate``'s ``preview``) and its angles
+        given (:meth:`~icmplan.controllers.mpc.MPCController.set_reference_angles`);
+        ``settings`` are further ``MPCSettings`` fields. Bad settings raise
+        :class:`~icmplan.errors.InputError`."""
+        from icmplan.controllers import make_controller
+        from icmplan.controllers.mpc import MPCController
+
+        mpc = make_controller("mpc", platform, preview=True, **settings)
+        assert isinstance(mpc, MPCController)
+        mpc.set_reference_angles(self.steer)
+        return mpc
 
     def place(self, run: Run) -> Run:
         """``run`` (simulated from the origin, as :func:`icmplan.sim.simulate` does) with its
@@ -171,13 +192,14 @@ class Reference:
 
 
 def reference(run: Run) -> Reference:
-    """The command profile, initial angles and start pose of a planned run (from :func:`plan`
-    or a plan file read by :func:`icmplan.runfile.load_run`)."""
+    """The command profile, initial angles, start pose and steering angles of a planned run
+    (from :func:`plan` or a plan file read by :func:`icmplan.runfile.load_run`)."""
     start = run.meta.get("start_pose", [0.0, 0.0, 0.0])
     return Reference(
         np.asarray(run.twist, float).copy(),
         np.asarray(run.initial_steer, float).copy(),
         np.asarray(start, float).reshape(3),
+        np.asarray(run.steer, float).copy(),
     )
 
 
