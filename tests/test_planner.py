@@ -377,6 +377,47 @@ def test_free_time_is_no_longer_than_bisection() -> None:
     )
 
 
+def test_the_rows_at_rest_after_a_plan_are_independent() -> None:
+    # At rest the wheel rows repeat what the node before says: the goal node has its angles
+    # (zero rate), on the ICM it was on, and its W speed rows all say rho = 0; a node held at
+    # rest after it repeats everything once more. Held by bounds alone those rows were
+    # linearly dependent (45 of them on p2p_park), and IPOPT regularised the Hessian in every
+    # iteration. At the solution of a plan, the rows that still constrain the goal node, the
+    # nodes after it and the node before must be independent where the solver stops.
+    import casadi as ca
+
+    from icmplan.planner.geometry import pose_targets
+    from icmplan.planner.pose_nlp import POSE_WEIGHTS, SLACK_WEIGHT, PoseNLP, retime
+    from icmplan.planner.poses import _baseline_traj
+
+    t = task((0.1, 0.0, 0.0))
+    base = baseline(COB, t, 0.0)
+    steps, n = base.n, base.n + 5
+    targets = np.array(pose_targets(t))
+    start = np.asarray(t.start, float)
+    nlp = PoseNLP(COB, n, t, False, POSE_WEIGHTS, {}, jerk=True)
+    ref = retime(_baseline_traj(base, start, COB.n_wheels), steps, n)
+    z0 = nlp.pack(ref, [steps - 1], targets)
+    ok, _, z, _, _ = nlp.solve(
+        steps, [steps - 1], targets, z0, start, base.steer_init, SLACK_WEIGHT
+    )
+    assert ok
+    lb, ub, lbg, ubg, _ = nlp._rest_bounds(steps, z0)
+    par = nlp.params([steps - 1], targets, start, SLACK_WEIGHT)
+    g, jac = nlp.solver.get_function("nlp_jac_g")(z, par)
+    g, jac = np.asarray(g).ravel(), np.asarray(ca.DM(jac).full())
+    tol = 1e-7
+    fixed = lb == ub
+    free = ~fixed & (z - lb > tol) & (ub - z > tol)
+    active = (lbg == ubg) | (np.abs(g - lbg) < tol) | (np.abs(g - ubg) < tol)
+    rows = active & (nlp.g_node >= steps - 2)
+    a = jac[rows][:, free]
+    assert a.shape[0] > 20
+    assert np.linalg.matrix_rank(a) == a.shape[0]
+    # The plan's last ICM is the one its wheels are on: the node before's.
+    np.testing.assert_array_equal(z[nlp.lay.direction[steps - 1]], z[nlp.lay.direction[steps - 2]])
+
+
 def test_a_second_run_loads_the_solvers_from_the_cache(tmp_path: Path) -> None:
     t = task((0.1, 0.0, 0.3))
     first = plan_poses(COB, t, initial_steer=0.0, cache=tmp_path)

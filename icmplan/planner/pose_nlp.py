@@ -167,6 +167,25 @@ def _obstacle_rows(qx: Any, qy: Any, task: PoseTask) -> list[Any]:
     return rows
 
 
+#: Kinds of the pose NLP's rows (``arrays["g_kind"]``; ``arrays["g_node"]`` is their node).
+_DYN, _COORD, _PATH, _JERK, _POSE, _OBST, _PIN = range(7)
+
+
+def _ocp_row_kinds(lay: OCPLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Node and kind of every row of the OCP's NLP: per stage its dynamics first, then its
+    path rows, equalities (the coordination of the wheels on one ICM, the unit direction)
+    and inequalities (drive motor, command limits); terminal rows have node −1."""
+    node = np.full(lay.n_g, -1)
+    kind = np.full(lay.n_g, _PATH)
+    eq = lay.lbg == lay.ubg
+    for k, rows in enumerate(lay.g_stage):
+        idx = np.arange(rows.start, rows.stop)
+        node[idx] = k
+        kind[idx] = np.where(eq[idx], _COORD, _PATH)
+        kind[idx[: lay.nx]] = _DYN
+    return node, kind
+
+
 @dataclass(frozen=True)
 class _Index:
     """Where the OCP's variables sit in the pose NLP's decision vector (node × wheel)."""
@@ -210,8 +229,10 @@ class PoseNLP:
     reach its targets has zero slack and one that cannot gets as close as it can, and the solve
     converges either way instead of IPOPT's slow proof of infeasibility. The plan with
     ``N ≤ n`` steps selects node ``N − 1`` for the goal and pins it at rest by bounds (steering
-    rates and speeds zero); with jerk rows every node after it too, else those are left free
-    (they settle at rest at zero cost). One build serves the whole search.
+    rates, speeds and rho zero; its wheels keep the ICM of the node before, whose angles they
+    have, so its coordination rows are left free); with jerk rows every node after it is a
+    constant at rest, else those are left free (they settle at rest at zero cost). See
+    :meth:`_rest_bounds` for why. One build serves the whole search.
 
     **Jerk** (``jerk=True``, the default): linear rows keep the steering and drive jerk within
     the platform's limits (:func:`_jerk_rows`), from rest at the start and back to rest after
@@ -281,6 +302,7 @@ class PoseNLP:
         self.i_s0, self.i_c = arrays["i_s0"], arrays["i_c"]
         self.lbz, self.ubz = arrays["lbz"], arrays["ubz"]
         self.lbg, self.ubg = arrays["lbg"], arrays["ubg"]
+        self.g_node, self.g_kind = arrays["g_node"], arrays["g_kind"]
         self.n_z = len(self.lbz)
         self.cached = hit is not None
         self.build_s = time.perf_counter() - t0
@@ -316,8 +338,13 @@ class PoseNLP:
         s_init = ca.SX.sym("s_init", w)
         c = ca.SX.sym("c", 1 if free_time else 0)
         p_ocp = _ocp_params(ocp, s_init)
+        node_ocp, kind_ocp = _ocp_row_kinds(lay)
         if free_time:
             f_ocp, g_ocp, lbg_ocp, ubg_ocp = _free_time_ocp(ocp.nlp(), x, c, p_ocp)
+            order = np.concatenate(
+                [np.flatnonzero(lay.lbg == lay.ubg), np.flatnonzero(lay.lbg != lay.ubg)]
+            )
+            node_ocp, kind_ocp = node_ocp[order], kind_ocp[order]
             x_grid = x * c ** ca.DM(_time_scale(lay))
             f_ocp = f_ocp + time_weight * n * p.dt * c
         else:
@@ -368,6 +395,25 @@ class PoseNLP:
                 [ubg_ocp, np.ones(n_jerk), np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
             ),
         }
+        nodes = np.arange(n)
+        w_jerk = n_jerk // (n + 1) if n_jerk else 0
+        arrays["g_node"] = np.concatenate(
+            [
+                node_ocp,
+                np.tile(np.arange(n + 1), w_jerk),
+                np.tile(nodes, 3 + len(g_obs)),
+                np.full(3 * m, -1),
+            ]
+        )
+        arrays["g_kind"] = np.concatenate(
+            [
+                kind_ocp,
+                np.full(n_jerk, _JERK),
+                np.full(3 * n, _POSE),
+                np.full(n_obs, _OBST),
+                np.full(3 * m, _PIN),
+            ]
+        )
         for name in _Index.__dataclass_fields__:
             arrays[name] = np.asarray(getattr(lay, name))
         return solver, arrays
@@ -429,6 +475,64 @@ class PoseNLP:
         e = np.abs(z[self.i_ep] - z[self.i_em]) * np.array([1.0, 1.0, self.platform.d_max])
         return float(e.max())
 
+    def _rest_bounds(
+        self, steps: int, z0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds of ``z`` and of the rows, and the start ``z0``, of the plan with ``steps``
+        nodes: at rest at the goal node ``g = steps − 1``; with jerk rows, every node after it
+        held at rest too, so that the jerk rows bring the goal's accelerations to zero.
+
+        At rest the wheel rows repeat what is known. The goal node's angles are the node
+        before's (zero rate), already on one ICM, so its coordination rows repeat that node's,
+        and its speed rows, all proportional to ``rho`` there, say ``rho = 0`` W times; a node
+        held at rest after it repeats them all once more. On p2p_park's held tail that made
+        45 linearly dependent rows, and IPOPT regularised the Hessian in every iteration from
+        the 24th on (notes/planner.md, twentieth session). So the goal node has ``rho = 0``
+        and a given direction (:meth:`solve` then sets the node before's) with its
+        coordination rows free, and the nodes after it are constants at rest whose rows, the
+        jerk rows aside, are free (infinite bounds: the row constrains nothing)."""
+        lb, ub = self.lbz.copy(), self.ubz.copy()
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        z0 = np.clip(z0, lb, ub)
+        lay, g = self.lay, steps - 1
+
+        def hold(idx: np.ndarray, value: float | np.ndarray | None) -> None:
+            idx = np.asarray(idx).ravel()
+            if value is not None:
+                z0[idx] = value
+            lb[idx] = z0[idx]
+            ub[idx] = z0[idx]
+
+        for idx in (lay.rate[g], lay.speed[g]):
+            hold(idx, 0.0)
+        if steps < 2:  # the goal is the first node: nothing before it to take the ICM from
+            return lb, ub, lbg, ubg, z0
+        u = z0[lay.direction[g]]
+        hold(lay.direction[g], u / max(float(np.linalg.norm(u)), 1e-12))
+        hold(lay.rho[g], 0.0)
+        free = (self.g_node == g) & (self.g_kind == _COORD)
+        if self.jerk:
+            for name in ("alpha", "beta", "rate", "speed", "rho"):
+                hold(getattr(lay, name)[steps:], 0.0)
+            for idx in (lay.steer[steps:], lay.direction[steps:], self.i_q[steps:]):
+                hold(idx, None)
+            free |= (self.g_node > g) & (self.g_kind != _JERK)
+        lbg[free] = -np.inf
+        ubg[free] = np.inf
+        return lb, ub, lbg, ubg, z0
+
+    def params(
+        self, nodes: Sequence[int], targets: np.ndarray, start: np.ndarray, slack_weight: float
+    ) -> np.ndarray:
+        """The parameter vector (see the class) for targets met at ``nodes``; the start
+        angles are the last ones given to :meth:`solve` (unless free)."""
+        sel = np.zeros((self.n, self.n_targets))
+        sel[list(nodes), np.arange(self.n_targets)] = 1.0
+        par = [start, targets.reshape(-1), sel.T.reshape(-1), [slack_weight]]
+        if not self.free_start:
+            par.append(self.s_given)
+        return np.concatenate([np.asarray(v, float).ravel() for v in par])
+
     def solve(
         self,
         steps: int,
@@ -441,32 +545,18 @@ class PoseNLP:
     ) -> tuple[bool, str, np.ndarray, int, float]:
         """Solve the plan with ``steps`` nodes; ``nodes`` (one per target, the last
         ``steps − 1``) select where the targets (rows of ``targets``) are met."""
-        lb, ub = self.lbz.copy(), self.ubz.copy()
-        # At rest at the goal node; with jerk rows also after it, so that they bring its
-        # acceleration back to zero. (Without them the free nodes after the goal settle at
-        # rest on their own: p2p_park's solve on the grid took 44 iterations so, 93 held.
-        # With them, bounds on the goal node's accelerations instead of the held tail made
-        # it diverge.)
-        rest = slice(steps - 1, None if self.jerk else steps)
-        for idx in (self.lay.rate[rest], self.lay.speed[rest]):
-            lb[idx] = 0.0
-            ub[idx] = 0.0
-        sel = np.zeros((self.n, self.n_targets))
-        sel[list(nodes), np.arange(self.n_targets)] = 1.0
+        lb, ub, lbg, ubg, z0 = self._rest_bounds(steps, z0)
         if s_init is not None:
             self.s_given = np.asarray(s_init, float).copy()
-        par = [start, targets.reshape(-1), sel.T.reshape(-1), [slack_weight]]
-        if not self.free_start:
-            par.append(self.s_given)
         t0 = time.perf_counter()
         with SOLVE_LOCK:
             sol = self.solver(
-                x0=np.clip(z0, lb, ub),
-                p=np.concatenate([np.asarray(v, float).ravel() for v in par]),
+                x0=z0,
+                p=self.params(nodes, targets, start, slack_weight),
                 lbx=lb,
                 ubx=ub,
-                lbg=self.lbg,
-                ubg=self.ubg,
+                lbg=lbg,
+                ubg=ubg,
             )
             st = self.solver.stats()
         elapsed = time.perf_counter() - t0
@@ -475,6 +565,8 @@ class PoseNLP:
         except InputError as exc:
             raise InputError(f"planner: {exc}; options given: {self.options}") from None
         z = np.asarray(sol["x"]).ravel()
+        if steps >= 2:  # the goal node's ICM: the one its wheels were on a step before
+            z[self.lay.direction[steps - 1]] = z[self.lay.direction[steps - 2]]
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(z)))
         return ok, str(st.get("return_status", "unknown")), z, int(st.get("iter_count", 0)), elapsed
 

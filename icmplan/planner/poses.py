@@ -2,11 +2,11 @@
 
 The output grid stays the control period, so the limits are exactly the ones the modules see.
 The plan with ``N`` steps is one solve of :class:`~icmplan.planner.pose_nlp.PoseNLP`: node
-``N − 1`` pinned at rest (steering rates and speeds zero, by bounds), the goal asked for there
-and each via pose at its node, **elastically**: the pose may miss its target by a slack priced
-at :data:`~icmplan.planner.pose_nlp.SLACK_WEIGHT` per m, an exact penalty (zero miss whenever
-the target is reachable). So every solve has a solution, and an ``N`` that is too short shows
-as a converged solve that misses, instead of IPOPT's slow and unreliable proof of
+``N − 1`` pinned at rest (steering rates, speeds and rho zero, by bounds), the goal asked for
+there and each via pose at its node, **elastically**: the pose may miss its target by a slack
+priced at :data:`~icmplan.planner.pose_nlp.SLACK_WEIGHT` per m, an exact penalty (zero miss
+whenever the target is reachable). So every solve has a solution, and an ``N`` that is too
+short shows as a converged solve that misses, instead of IPOPT's slow and unreliable proof of
 infeasibility. The nodes after ``N − 1`` are at rest; one build serves every
 ``N ≤ N_max``. The rest of the cost is the OCP's with small weights
 (:data:`~icmplan.planner.pose_nlp.POSE_WEIGHTS`): a regulariser.
