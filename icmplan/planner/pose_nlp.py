@@ -395,13 +395,11 @@ class PoseNLP:
                 [ubg_ocp, np.ones(n_jerk), np.zeros(3 * n), np.full(n_obs, np.inf), np.zeros(3 * m)]
             ),
         }
-        nodes = np.arange(n)
-        w_jerk = n_jerk // (n + 1) if n_jerk else 0
-        arrays["g_node"] = np.concatenate(
+        arrays["g_node"] = np.concatenate(  # the jerk rows: per wheel, a_k − a_{k−1}, k = 0..n
             [
                 node_ocp,
-                np.tile(np.arange(n + 1), w_jerk),
-                np.tile(nodes, 3 + len(g_obs)),
+                np.tile(np.arange(n + 1), n_jerk // (n + 1)),
+                np.tile(np.arange(n), 3 + len(g_obs)),
                 np.full(3 * m, -1),
             ]
         )
@@ -503,14 +501,20 @@ class PoseNLP:
             lb[idx] = z0[idx]
             ub[idx] = z0[idx]
 
+        if steps < 2:  # the goal is the first node: no node before it to take the ICM from
+            rest = slice(0, None if self.jerk else 1)
+            for idx in (lay.rate[rest], lay.speed[rest]):
+                hold(idx, 0.0)
+            return lb, ub, lbg, ubg, z0
         for idx in (lay.rate[g], lay.speed[g]):
             hold(idx, 0.0)
-        if steps < 2:  # the goal is the first node: nothing before it to take the ICM from
-            return lb, ub, lbg, ubg, z0
         u = z0[lay.direction[g]]
         hold(lay.direction[g], u / max(float(np.linalg.norm(u)), 1e-12))
         hold(lay.rho[g], 0.0)
         free = (self.g_node == g) & (self.g_kind == _COORD)
+        # Without jerk rows the nodes after the goal are left free: started at rest, they stay
+        # there at zero cost (as constants, p2p_park took the same iterations on both
+        # platforms; held by the old bounds, 93 instead of 44).
         if self.jerk:
             for name in ("alpha", "beta", "rate", "speed", "rho"):
                 hold(getattr(lay, name)[steps:], 0.0)
